@@ -1,0 +1,43 @@
+"""Vehicle parameters shared by the simulator and the vehicle service (one source of defaults)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from vtrack.errors import VtrackError
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleParams:
+    """The miniature crawler. SI units; REP-103 body frame (left track at y = +gauge/2)."""
+
+    gauge: float = 0.25  # track centre distance B (m)
+    track_length: float = 0.30  # contact length of one track (m)
+    track_width: float = 0.05  # width of one track (m)
+    mass: float = 6.0  # kg
+    max_belt_speed: float = 1.0  # m/s
+    max_belt_accel: float = 2.0  # m/s^2
+    ticks_per_metre: float = 20000.0  # encoder counts per metre of belt
+    cog_offset: float = 0.0  # longitudinal centre-of-gravity offset, + forward (m)
+
+    def __post_init__(self) -> None:
+        for name in ("gauge", "track_length", "track_width", "mass", "max_belt_speed",
+                     "max_belt_accel", "ticks_per_metre"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise VtrackError(f"vehicle parameter {name} must be finite and > 0, got {value!r}")
+        if not math.isfinite(self.cog_offset) or abs(self.cog_offset) >= self.track_length / 2:
+            raise VtrackError(
+                f"vehicle parameter cog_offset must lie within the track contact "
+                f"(|x| < {self.track_length / 2} m), got {self.cog_offset!r}"
+            )
+
+    @property
+    def yaw_inertia(self) -> float:
+        """Yaw moment of inertia of a uniform box of the vehicle's footprint (kg m^2)."""
+        width = self.gauge + self.track_width
+        return self.mass * (self.track_length**2 + width**2) / 12.0
+
+
+DEFAULT_VEHICLE = VehicleParams()
