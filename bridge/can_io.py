@@ -1,0 +1,249 @@
+"""The CAN side of the service: the bus from python-can's configuration, receipt-stamped frames, reopening.
+
+A python-can Notifier thread hands every received frame to a listener that stamps it with the loop's
+clock (time.monotonic based) and queues it; the loop drains the queue once per cycle. A bus error (an
+exception from the bus, or a bus-off error frame) is reported, the bus is shut down and reopened with
+exponential backoff by a supervisor thread; meanwhile `healthy` is False and the loop brakes.
+`--can-log` records all traffic, both directions, through python-can's Logger (format by extension),
+written from its own thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import can
+
+from bridge.config import CanConfig
+
+log = logging.getLogger(__name__)
+
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit of a bus-off error frame
+LOG_SUFFIXES = (".blf", ".asc", ".log")
+
+Stamped = tuple[float, can.Message]
+
+
+class CanOpenError(RuntimeError):
+    """The bus could not be opened (bad configuration, missing interface, no such channel)."""
+
+
+def open_bus(config: CanConfig) -> can.BusABC:
+    """can.Bus() with only what the TOML sets; python-can's config file and CAN_* variables do the rest."""
+    kwargs = config.bus_kwargs()
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        where = ", ".join(f"{k}={v!r}" for k, v in kwargs.items()) or "python-can's own configuration"
+        raise CanOpenError(f"cannot open the CAN bus ({where}): {exc}") from None
+
+
+class CanLog:
+    """All CAN traffic into a .blf, .asc or candump .log file via python-can's Logger, off the loop thread."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if self.path.suffix.lower() not in LOG_SUFFIXES:
+            formats = ", ".join(LOG_SUFFIXES)
+            raise CanOpenError(f"--can-log {str(path)!r}: unknown format {self.path.suffix!r}; use {formats}")
+        try:
+            self._logger = can.Logger(self.path)
+        except (OSError, ValueError) as exc:
+            raise CanOpenError(f"cannot write CAN log {str(path)!r}: {exc}") from None
+        self._queue: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
+        self.failed: str | None = None
+        self._thread = threading.Thread(target=self._run, name="vtrack-can-log", daemon=True)
+        self._thread.start()
+
+    def put(self, msg: can.Message) -> None:
+        """Queue a frame (received or sent) for the log."""
+        if self.failed is None:
+            self._queue.put(msg)
+
+    def _run(self) -> None:
+        while (msg := self._queue.get()) is not None:
+            if self.failed is not None:
+                continue
+            try:
+                self._logger.on_message_received(msg)
+            except (OSError, ValueError) as exc:
+                self.failed = str(exc)
+                log.warning("CAN log %s stopped (control goes on): %s", self.path, exc)
+
+    def close(self) -> None:
+        """Write what is queued and close the file."""
+        self._queue.put(None)
+        self._thread.join(10.0)
+        try:
+            self._logger.stop()
+        except (OSError, ValueError) as exc:
+            log.warning("closing CAN log %s: %s", self.path, exc)
+
+
+class _StampingListener(can.Listener):
+    """Stamp each frame with the loop clock on receipt; report bus errors to the owner."""
+
+    def __init__(self, owner: CanIO) -> None:
+        self._owner = owner
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._owner._received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._owner._bus_failed(f"{type(exc).__name__}: {exc}")
+        self._owner._stopping.wait(0.05)  # do not spin on a dead bus until the supervisor takes it down
+
+
+class CanIO:
+    """The service's bus: `drain()` the stamped frames, `send()` commands; reopened after bus errors."""
+
+    def __init__(
+        self,
+        config: CanConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        bus_factory: Callable[[], can.BusABC] | None = None,
+        can_log: CanLog | None = None,
+    ) -> None:
+        self._config = config
+        self._clock = clock
+        self._factory = bus_factory or (lambda: open_bus(config))
+        self._can_log = can_log
+        self._rx: queue.SimpleQueue[Stamped] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+        self._failure = threading.Event()
+        self._stopping = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self.errors = 0  # bus errors reported (exceptions, bus-off)
+        self.error_frames = 0
+        self.reopens = 0
+        self.tx_failed = 0
+        self.last_error: str | None = None
+
+    @property
+    def healthy(self) -> bool:
+        """True while the bus is open and no error awaits recovery."""
+        return self._bus is not None and not self._failure.is_set()
+
+    @property
+    def channel_info(self) -> str:
+        """The open bus's description (for logs and status)."""
+        bus = self._bus
+        return bus.channel_info if bus is not None else "closed"
+
+    def start(self) -> None:
+        """Open the bus (raising CanOpenError on failure) and start receiving and supervising."""
+        self._attach(self._factory())
+        self._supervisor = threading.Thread(target=self._supervise, name="vtrack-can-supervisor", daemon=True)
+        self._supervisor.start()
+
+    def _attach(self, bus: can.BusABC) -> None:
+        with self._lock:
+            self._bus = bus
+            self._notifier = can.Notifier(bus, [_StampingListener(self)], timeout=0.1)
+
+    def _detach(self) -> None:
+        with self._lock:
+            bus, notifier = self._bus, self._notifier
+            self._bus = self._notifier = None
+        if notifier is not None:
+            notifier.stop(timeout=1.0)
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError) as exc:
+                log.debug("shutting down a failed bus: %s", exc)
+
+    def _received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.error_frames += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self._bus_failed("bus-off error frame")
+            return
+        self._rx.put((self._clock(), msg))
+        if self._can_log is not None:
+            self._can_log.put(msg)
+
+    def _bus_failed(self, reason: str) -> None:
+        if not self._failure.is_set():
+            self.errors += 1
+            self.last_error = reason
+            log.error("CAN bus error (braking, reopening): %s", reason)
+            self._failure.set()
+
+    def _supervise(self) -> None:
+        while not self._stopping.is_set():
+            if not self._failure.wait(0.2):
+                continue
+            if self._stopping.is_set():
+                return
+            self._detach()
+            backoff = self._config.reopen_min_s
+            while not self._stopping.wait(backoff):
+                try:
+                    bus = self._factory()
+                except CanOpenError as exc:
+                    log.warning("CAN bus still unavailable, next attempt in %.1f s: %s", backoff, exc)
+                    backoff = min(2.0 * backoff, self._config.reopen_max_s)
+                    continue
+                self._attach(bus)
+                self.reopens += 1
+                log.info("CAN bus reopened: %s", bus.channel_info)
+                self._failure.clear()
+                break
+
+    def drain(self) -> list[Stamped]:
+        """Every frame received since the last call, oldest first, with its receipt time."""
+        out: list[Stamped] = []
+        rx = self._rx
+        while True:
+            try:
+                out.append(rx.get_nowait())
+            except queue.Empty:
+                return out
+
+    def send(self, messages: Iterable[can.Message]) -> int:
+        """Send frames; returns how many went out (none while the bus is down)."""
+        sent = 0
+        with self._lock:
+            bus = self._bus
+        for msg in messages:
+            if bus is None or self._failure.is_set():
+                self.tx_failed += 1
+                continue
+            try:
+                bus.send(msg, timeout=0.005)
+            except can.CanError as exc:
+                self.tx_failed += 1
+                self._bus_failed(f"send failed: {exc}")
+                continue
+            sent += 1
+            if self._can_log is not None:
+                self._can_log.put(msg)
+        return sent
+
+    def stop(self) -> None:
+        """Stop receiving and close the bus."""
+        self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join(2.0)
+        self._detach()
+
+    def status(self) -> dict[str, Any]:
+        """Counters for telemetry."""
+        return {
+            "healthy": self.healthy,
+            "errors": self.errors,
+            "error_frames": self.error_frames,
+            "reopens": self.reopens,
+            "tx_failed": self.tx_failed,
+            "last_error": self.last_error,
+        }

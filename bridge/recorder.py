@@ -1,0 +1,238 @@
+"""The run's rerun recording (/work/briefs/recording_schema.md), written from a background thread.
+
+The loop only appends to a queue (well under a microsecond's worth of work, never blocking); the thread
+turns batches of cycle records into columns (`send_columns`), logs events and desired paths, and
+flushes. When the file sink fails (disk full, file too large, I/O error) recording stops with one
+warning and everything after is dropped: control goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from bridge.records import CycleRecord, DesiredPath, Event
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "vtrack"
+TIMELINE = "vehicle_time"
+_LEVELS = {"INFO": rr.TextLogLevel.INFO, "WARN": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
+_STOP = object()
+
+
+def recording_path(log_dir: str | Path, vehicle_id: str, when: datetime | None = None) -> Path:
+    """`<log_dir>/<vehicle-id>-<UTC timestamp YYYYmmddTHHMMSSZ>.rrd`."""
+    stamp = (when or datetime.now(UTC)).astimezone(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path(log_dir) / f"{vehicle_id}-{stamp}.rrd"
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout the viewer opens on: the paths, the tracking errors, the virtual robot, belts, events."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(name="paths", origin="world"),
+                rrb.TextLogView(name="events", origin="events"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="tracking error", origin="error"),
+                rrb.TimeSeriesView(name="virtual robot", origin="virtual"),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(name="belts", origin="belt"),
+                    rrb.TimeSeriesView(name="sphere", origin="sphere"),
+                    rrb.TimeSeriesView(name="velocity", origin="velocity"),
+                    rrb.TimeSeriesView(name="pose", origin="pose"),
+                    rrb.TimeSeriesView(name="state", contents=["state"]),
+                    rrb.TimeSeriesView(name="loop", origin="loop"),
+                ),
+            ),
+            column_shares=[1, 1],
+        ),
+        collapse_panels=False,
+    )
+
+
+def _columns(records: list[CycleRecord]) -> list[tuple[str, np.ndarray, object]]:
+    """(entity path, times, column batch) for every entity of a batch of records."""
+    out: list[tuple[str, np.ndarray, object]] = []
+    t = np.fromiter((r.t for r in records), float, len(records))
+
+    def scalars(path: str, values: Sequence[float] | np.ndarray, times: np.ndarray = t) -> None:
+        out.append((path, times, rr.Scalars.columns(scalars=np.asarray(values, dtype=float))))
+
+    def points(path: str, xy: Sequence[tuple[float, float]], times: np.ndarray = t) -> None:
+        out.append((path, times, rr.Points2D.columns(positions=np.asarray(xy, dtype=float).reshape(-1, 2))))
+
+    points("world/path/actual", [(r.x, r.y) for r in records])
+    points("world/virtual_centre", [r.virtual_centre for r in records])
+    for name in ("x", "y", "theta"):
+        scalars(f"pose/{name}", [getattr(r, name) for r in records])
+    for name in ("v_ox", "v_oy", "omega"):
+        scalars(f"velocity/{name}", [getattr(r, name) for r in records])
+    scalars("belt/cmd/left", [r.cmd_left for r in records])
+    scalars("belt/cmd/right", [r.cmd_right for r in records])
+    scalars("belt/speed/left", [r.belt_left for r in records])
+    scalars("belt/speed/right", [r.belt_right for r in records])
+    for i, name in enumerate(("x", "y", "tread")):
+        scalars(f"virtual/predicted/{name}", [r.predicted[i] for r in records])
+    scalars("state", [float(r.state) for r in records])
+    scalars("loop/period_ms", [r.period_ms for r in records])
+    scalars("loop/latency_ms", [r.latency_ms for r in records])
+
+    tracked = [r for r in records if r.error is not None]
+    if tracked:
+        te = np.fromiter((r.t for r in tracked), float, len(tracked))
+        err = np.asarray([r.error for r in tracked], dtype=float)
+        for i, name in enumerate(("x", "y", "theta")):
+            scalars(f"error/{name}", err[:, i], te)
+        scalars("error/position", np.hypot(err[:, 0], err[:, 1]), te)
+    measured = [r for r in records if r.measured is not None]
+    if measured:
+        tm = np.fromiter((r.t for r in measured), float, len(measured))
+        values = np.asarray([r.measured for r in measured], dtype=float)
+        for i, name in enumerate(("x", "y", "tread")):
+            scalars(f"virtual/measured/{name}", values[:, i], tm)
+    spheres = [r for r in records if r.sphere is not None]
+    if spheres:
+        ts = np.fromiter((r.t for r in spheres), float, len(spheres))
+        values = np.asarray([r.sphere for r in spheres], dtype=float)
+        scalars("sphere/beta", values[:, 0], ts)
+        scalars("sphere/gamma", values[:, 1], ts)
+    return out
+
+
+class Recorder:
+    """One rerun recording per run, in a file; `record`/`event`/`path` never block the caller."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        vehicle_id: str,
+        strategy: str,
+        batch_s: float = 0.5,
+        max_queue: int = 100_000,
+    ) -> None:
+        self.path = Path(path)
+        self._batch_s = batch_s
+        self._max_queue = max_queue
+        self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
+        self._trajectory_ids: list[str] = []
+        self._vehicle_id = vehicle_id
+        self._strategy = strategy
+        self.dropped = 0
+        self.failed: str | None = None
+        self._rec = rr.RecordingStream(APPLICATION_ID)
+        try:
+            self._rec.save(self.path, default_blueprint=blueprint())
+        except (RuntimeError, OSError) as exc:
+            self._fail(f"cannot write {self.path}: {exc}")
+        else:
+            self._rec.send_recording_name(self.path.stem)
+            self._send_properties()
+        self._thread = threading.Thread(target=self._run, name="vtrack-recorder", daemon=True)
+        self._thread.start()
+
+    @property
+    def active(self) -> bool:
+        """False once recording has stopped (closed, or the sink failed)."""
+        return self.failed is None and self._thread.is_alive()
+
+    def _put(self, item: object) -> None:
+        if self.failed is not None:
+            return
+        if self._queue.qsize() >= self._max_queue:
+            self.dropped += 1
+            return
+        self._queue.put(item)
+
+    def record(self, record: CycleRecord) -> None:
+        """Queue a cycle record."""
+        self._put(record)
+
+    def event(self, event: Event) -> None:
+        """Queue an event (TextLog on `events`)."""
+        self._put(event)
+
+    def desired_path(self, path: DesiredPath) -> None:
+        """Queue an accepted trajectory's path (LineStrips2D on `world/path/desired`)."""
+        self._put(path)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Write what is queued, finish the file and stop the thread."""
+        if self._thread.is_alive():
+            self._queue.put(_STOP)
+            self._thread.join(timeout_s)
+        if self.failed is None:
+            try:
+                self._rec.flush(timeout_sec=timeout_s)
+            except RuntimeError as exc:
+                self._fail(str(exc))
+        self._rec.disconnect()
+
+    def _fail(self, reason: str) -> None:
+        if self.failed is None:
+            self.failed = reason
+            log.warning("rerun recording stopped (control goes on): %s", reason)
+
+    def _send_properties(self) -> None:
+        values: dict[str, object] = {"vehicle_id": self._vehicle_id, "strategy": self._strategy}
+        if self._trajectory_ids:
+            values["trajectory_ids"] = list(self._trajectory_ids)
+        self._rec.send_property("vtrack", rr.AnyValues(**values))
+
+    def _run(self) -> None:
+        pending: list[CycleRecord] = []
+        next_flush = time.monotonic() + self._batch_s
+        stop = False
+        while not stop:
+            try:
+                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                stop = True
+            elif isinstance(item, CycleRecord):
+                pending.append(item)
+            elif item is not None and self.failed is None:
+                self._write(lambda item=item: self._log_item(item))
+            if stop or time.monotonic() >= next_flush:
+                if pending and self.failed is None:
+                    batch, pending = pending, []
+                    self._write(lambda batch=batch: self._send_batch(batch), flush=True)
+                pending.clear()
+                next_flush = time.monotonic() + self._batch_s
+
+    def _write(self, action: Callable[[], None], *, flush: bool = False) -> None:
+        try:
+            action()
+            if flush:
+                self._rec.flush(timeout_sec=10.0)
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._fail(str(exc))
+
+    def _send_batch(self, batch: list[CycleRecord]) -> None:
+        for entity, times, column in _columns(batch):
+            self._rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=times)], columns=column)
+
+    def _log_item(self, item: object) -> None:
+        if isinstance(item, Event):
+            self._rec.set_time(TIMELINE, duration=item.t)
+            level = _LEVELS.get(item.level, rr.TextLogLevel.INFO)
+            self._rec.log("events", rr.TextLog(item.text, level=level))
+        elif isinstance(item, DesiredPath):
+            self._rec.set_time(TIMELINE, duration=item.t)
+            self._rec.log("world/path/desired", rr.LineStrips2D([item.xy]))
+            self._trajectory_ids.append(item.trajectory_id)
+            self._send_properties()

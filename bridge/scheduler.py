@@ -1,0 +1,137 @@
+"""Fixed-rate cycles on absolute deadlines (t0 + k * period: no drift), with the loop's timing figures.
+
+A cycle that ends after the next deadline is an overrun: the deadlines it missed are skipped (they stay
+on the grid) rather than run back to back. Period jitter is |measured period - nominal period| between
+consecutive wake-ups; latency is the time from the newest sensor frame to the command (measured by the
+loop, handed in here). Both are kept over a rolling window for their 99th percentile.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    """Timing of the control loop (ms), for telemetry and the recording."""
+
+    period_jitter_ms_p99: float
+    period_jitter_ms_max: float
+    latency_ms: float  # latest cycle
+    latency_ms_p99: float
+    overruns: int
+    cycles: int
+    period_ms: float  # latest measured period
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The telemetry's `loop` object."""
+        return {
+            "period_jitter_ms_p99": self.period_jitter_ms_p99,
+            "period_jitter_ms_max": self.period_jitter_ms_max,
+            "latency_ms": self.latency_ms,
+            "latency_ms_p99": self.latency_ms_p99,
+            "overruns": self.overruns,
+            "cycles": self.cycles,
+            "period_ms": self.period_ms,
+        }
+
+
+IDLE_STATS = LoopStats(0.0, 0.0, 0.0, 0.0, 0, 0, 0.0)
+
+
+class _Window:
+    """The newest `size` values of a figure, for percentiles without allocation per sample."""
+
+    def __init__(self, size: int) -> None:
+        self._values = np.zeros(size)
+        self._count = 0
+
+    def add(self, value: float) -> None:
+        self._values[self._count % self._values.size] = value
+        self._count += 1
+
+    def percentile(self, q: float) -> float:
+        n = min(self._count, self._values.size)
+        return float(np.percentile(self._values[:n], q)) if n else 0.0
+
+    def maximum(self) -> float:
+        n = min(self._count, self._values.size)
+        return float(self._values[:n].max()) if n else 0.0
+
+
+class Scheduler:
+    """Absolute-deadline pacing: `wait()` sleeps to the next deadline, `done()` closes the cycle."""
+
+    def __init__(
+        self,
+        period_s: float,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        window: int = 6000,
+    ) -> None:
+        if not math.isfinite(period_s) or period_s <= 0:
+            raise ValueError(f"period must be finite and > 0 s, got {period_s!r}")
+        self.period_s = period_s
+        self._clock = clock
+        self._sleep = sleep
+        self._t0 = clock()
+        self._k = 0  # index of the next deadline on the grid t0 + k * period
+        self._last_wake: float | None = None
+        self._jitter = _Window(window)
+        self._latency = _Window(window)
+        self._latest_latency = 0.0
+        self._latest_period = 0.0
+        self.overruns = 0
+        self.cycles = 0
+
+    @property
+    def t0(self) -> float:
+        """The clock reading of deadline 0."""
+        return self._t0
+
+    def next_deadline(self) -> float:
+        """The clock time of the next deadline."""
+        return self._t0 + self._k * self.period_s
+
+    def wait(self) -> float:
+        """Sleep until the next deadline and return the wake-up time (the cycle's `now`)."""
+        deadline = self.next_deadline()
+        now = self._clock()
+        while now < deadline:
+            self._sleep(deadline - now)
+            now = self._clock()
+        if self._last_wake is not None:
+            self._latest_period = now - self._last_wake
+            self._jitter.add(abs(self._latest_period - self.period_s))
+        self._last_wake = now
+        self._k += 1
+        return now
+
+    def done(self, latency_s: float | None = None) -> None:
+        """Close a cycle: count an overrun if it ended past the next deadline and skip the missed ones."""
+        self.cycles += 1
+        if latency_s is not None and math.isfinite(latency_s):
+            self._latest_latency = latency_s
+            self._latency.add(latency_s)
+        end = self._clock()
+        if end > self.next_deadline():
+            self.overruns += 1
+            self._k = math.floor((end - self._t0) / self.period_s) + 1
+
+    def stats(self) -> LoopStats:
+        """The timing figures so far (jitter and latency percentiles over the rolling window)."""
+        return LoopStats(
+            period_jitter_ms_p99=1e3 * self._jitter.percentile(99.0),
+            period_jitter_ms_max=1e3 * self._jitter.maximum(),
+            latency_ms=1e3 * self._latest_latency,
+            latency_ms_p99=1e3 * self._latency.percentile(99.0),
+            overruns=self.overruns,
+            cycles=self.cycles,
+            period_ms=1e3 * self._latest_period,
+        )

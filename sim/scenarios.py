@@ -1,0 +1,130 @@
+"""The benchmark's and the demo's scenarios as data: trajectory, ground, centre of gravity, slope, start.
+
+Every scenario slips in the simulator: turning on firm ground expands the virtual tread beyond the gauge,
+sand and grass shift the tracks' centres of rotation further, a forward centre of gravity moves x_o'
+forward and a lateral slope drags the body sideways. Trajectories start at the origin with heading 0,
+where the crawler starts, so a run measures tracking, not the approach to the path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from sim.errors import SimConfigError
+from sim.ground import GroundMap, Region, ground_preset
+from vtrack import paths
+from vtrack.trajectory import Trajectory, TrajectoryLimits
+from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
+
+if TYPE_CHECKING:
+    from sim.simulator import SimConfig
+
+SPEED = 0.3
+"""Cruise speed of the curved scenarios (m/s), the paper's walking-pace regime for a miniature crawler."""
+TIME_MARGIN_S = 3.0
+"""Simulated time allowed beyond the trajectory's end before a run counts as not completed (s)."""
+
+
+def _circle() -> Trajectory:
+    return paths.circle(1.0, SPEED, laps=1.0)
+
+
+def _figure_eight() -> Trajectory:
+    return paths.figure_eight(2.0, SPEED)
+
+
+def _s_curve() -> Trajectory:
+    return paths.s_curve(3.0, 1.0, SPEED)
+
+
+def _square() -> Trajectory:
+    corners = [(0.0, 0.0), (1.5, 0.0), (1.5, 1.5), (0.0, 1.5), (0.0, 0.0)]
+    # min_radius 0.2 m: tight corners at full speed (yaw rate 2 rad/s), yet above the bridge's bound on
+    # |x_o'| (0.1 m), so the altered heading of paper Eq. 11 exists in every corner.
+    return paths.through_waypoints(corners, 0.4, TrajectoryLimits.from_vehicle(DEFAULT_VEHICLE),
+                                   min_radius=0.2)
+
+
+def _slope_line() -> Trajectory:
+    return paths.line(3.0, SPEED)
+
+
+def _s_curve_grounds() -> GroundMap:
+    """Concrete, then sand, then grass, in bands across the S-curve's 3 m run along x."""
+    return GroundMap(ground_preset("concrete"), (
+        Region.box(ground_preset("dry_sand"), 1.0, -5.0, 2.0, 5.0, name="sand"),
+        Region.box(ground_preset("grass"), 2.0, -5.0, 50.0, 5.0, name="grass"),
+    ))
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """One scenario. The ground is `ground_map` when given, else the uniform preset `ground`."""
+
+    name: str
+    description: str
+    make_trajectory: Callable[[], Trajectory]
+    ground: str = "concrete"
+    make_ground_map: Callable[[], GroundMap] | None = None
+    cog_offset: float = 0.0  # longitudinal centre-of-gravity offset, + forward (m)
+    slope_deg: float = 0.0  # lateral slope, falling towards world -y (deg)
+    x0: float = 0.0
+    y0: float = 0.0
+    theta0: float = 0.0
+
+    def trajectory(self) -> Trajectory:
+        """The desired trajectory of the vehicle centre, world frame, t from 0."""
+        return self.make_trajectory()
+
+    def time_limit(self, trajectory: Trajectory | None = None) -> float:
+        """Simulated seconds a run may take after the upload: the trajectory's duration plus a margin."""
+        return (trajectory or self.trajectory()).duration + TIME_MARGIN_S
+
+    def vehicle(self) -> VehicleParams:
+        """The crawler of this scenario (the true one: only the simulator knows the CoG offset)."""
+        return dataclasses.replace(DEFAULT_VEHICLE, cog_offset=self.cog_offset)
+
+    def ground_map(self) -> GroundMap | None:
+        """The scenario's ground map, or None for uniform ground."""
+        return None if self.make_ground_map is None else self.make_ground_map()
+
+    def sim_config(self, seed: int) -> SimConfig:
+        """The simulator's configuration for this scenario under `seed` (imports the simulator late:
+        numba loads with it)."""
+        from sim.simulator import SimConfig
+
+        return SimConfig(vehicle=self.vehicle(), ground=self.ground, ground_map=self.ground_map(),
+                         slope_deg=self.slope_deg, seed=seed, x0=self.x0, y0=self.y0, theta0=self.theta0)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario("circle", "one lap of a 1 m radius circle at 0.3 m/s on concrete", _circle),
+        Scenario("figure-eight", "a 2 m figure-eight at 0.3 m/s on dry sand, CoG 0.03 m forward",
+                 _figure_eight, ground="dry_sand", cog_offset=0.03),
+        Scenario("s-curve", "a 1 m lane change over 3 m at 0.3 m/s across concrete, sand and grass",
+                 _s_curve, make_ground_map=_s_curve_grounds),
+        Scenario("square", "a 1.5 m waypoint square at 0.4 m/s, 0.2 m corner radius, on packed dirt",
+                 _square, ground="packed_dirt"),
+        Scenario("slope", "a 3 m straight run at 0.3 m/s across a 10 deg lateral slope of grass",
+                 _slope_line, ground="grass", slope_deg=10.0),
+        Scenario("demo", "a 2 m figure-eight at 0.3 m/s from concrete onto sand, CoG 0.03 m forward",
+                 _figure_eight, make_ground_map=lambda: GroundMap.load("concrete_to_sand"), cog_offset=0.03),
+    )
+}
+SCENARIO_NAMES: tuple[str, ...] = tuple(SCENARIOS)
+BENCH_SCENARIOS: tuple[str, ...] = ("circle", "figure-eight", "s-curve", "square", "slope")
+"""The issue's five scenarios, the bench's default grid (the demo's scenario is the sixth)."""
+
+
+def scenario(name: str) -> Scenario:
+    """The scenario called `name`; unknown names list the valid ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise SimConfigError(f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIO_NAMES)}") \
+            from None

@@ -1,0 +1,149 @@
+"""The service's CAN side on real python-can buses: stamping, draining, bus errors and reopening, logs."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import pytest
+
+from bridge.can_io import CanIO, CanLog, CanOpenError, open_bus
+from bridge.config import default_config
+
+
+def _wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+def _drain(io: CanIO, n: int, timeout: float = 5.0) -> list[tuple[float, can.Message]]:
+    """Drain until n frames have arrived (or the timeout)."""
+    frames: list[tuple[float, can.Message]] = []
+    _wait_for(lambda: len(frames.__iadd__(io.drain())) >= n, timeout)
+    return frames
+
+
+def _frame(can_id: int, data: bytes = b"\x01\x02") -> can.Message:
+    return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+
+
+def test_bus_comes_from_python_cans_own_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
+    channel = f"vtrack-env-{uuid.uuid4().hex}"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", channel)
+    monkeypatch.setenv("CAN_CONFIG", '{"receive_own_messages": true}')
+    bus = open_bus(default_config().can)
+    try:
+        assert bus.channel_info.endswith(channel) or channel in bus.channel_info
+        bus.send(_frame(0x123))
+        assert bus.recv(1.0) is not None, "CAN_CONFIG's receive_own_messages reached the bus"
+    finally:
+        bus.shutdown()
+
+
+def test_unknown_interface_is_a_one_line_error() -> None:
+    bad = dataclasses.replace(default_config().can, interface="nosuchbus")
+    with pytest.raises(CanOpenError, match="cannot open the CAN bus"):
+        open_bus(bad)
+
+
+def test_frames_are_stamped_with_the_loop_clock_and_drained_in_order() -> None:
+    channel = f"vtrack-io-{uuid.uuid4().hex}"
+    clock_base = time.monotonic()
+    io = CanIO(default_config().can, clock=lambda: time.monotonic() - clock_base,
+               bus_factory=lambda: can.Bus(interface="virtual", channel=channel))
+    crawler = can.Bus(interface="virtual", channel=channel)
+    try:
+        io.start()
+        before = time.monotonic() - clock_base
+        for k in range(20):
+            crawler.send(_frame(0x200 + k))
+        frames = _drain(io, 20)
+        after = time.monotonic() - clock_base
+        assert [m.arbitration_id for _, m in frames] == [0x200 + k for k in range(20)]
+        stamps = [t for t, _ in frames]
+        assert stamps == sorted(stamps) and before <= stamps[0] and stamps[-1] <= after
+        assert io.drain() == []
+        assert io.send([_frame(0x100)]) == 1
+        assert crawler.recv(1.0).arbitration_id == 0x100
+    finally:
+        io.stop()
+        crawler.shutdown()
+
+
+def test_bus_error_is_reported_and_the_bus_reopened_with_backoff() -> None:
+    channel = f"vtrack-err-{uuid.uuid4().hex}"
+    opened: list[can.BusABC] = []
+
+    def factory() -> can.BusABC:
+        opened.append(can.Bus(interface="virtual", channel=channel))
+        return opened[-1]
+
+    config = default_config().can
+    io = CanIO(config, bus_factory=factory)
+    crawler = can.Bus(interface="virtual", channel=channel)
+    try:
+        io.start()
+        assert io.healthy
+        opened[0].shutdown()  # the interface dies under the notifier: recv raises CanOperationError
+        assert _wait_for(lambda: not io.healthy), "the failure is noticed"
+        assert io.errors == 1 and "CanOperationError" in (io.last_error or "")
+        assert io.send([_frame(0x100)]) == 0 and io.tx_failed == 1, "nothing is sent on a dead bus"
+        assert _wait_for(lambda: io.healthy), "the bus is reopened"
+        assert io.reopens == 1 and len(opened) == 2
+        crawler.send(_frame(0x210))
+        assert [m.arbitration_id for _, m in _drain(io, 1)] == [0x210]
+        assert io.send([_frame(0x100)]) == 1
+    finally:
+        io.stop()
+        crawler.shutdown()
+
+
+def test_bus_off_error_frame_triggers_a_reopen() -> None:
+    channel = f"vtrack-busoff-{uuid.uuid4().hex}"
+    io = CanIO(default_config().can, bus_factory=lambda: can.Bus(interface="virtual", channel=channel))
+    crawler = can.Bus(interface="virtual", channel=channel)
+    try:
+        io.start()
+        crawler.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
+        assert _wait_for(lambda: io.errors == 1)
+        assert io.error_frames == 1 and io.last_error == "bus-off error frame"
+        assert _wait_for(lambda: io.healthy and io.reopens == 1)
+    finally:
+        io.stop()
+        crawler.shutdown()
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_can_log_records_both_directions(tmp_path: Path, suffix: str) -> None:
+    channel = f"vtrack-log-{uuid.uuid4().hex}"
+    path = tmp_path / f"traffic{suffix}"
+    can_log = CanLog(path)
+    io = CanIO(default_config().can, bus_factory=lambda: can.Bus(interface="virtual", channel=channel),
+               can_log=can_log)
+    crawler = can.Bus(interface="virtual", channel=channel)
+    try:
+        io.start()
+        crawler.send(_frame(0x200, b"\x10\x20"))
+        assert len(_drain(io, 1)) == 1
+        io.send([can.Message(arbitration_id=0x100, data=b"\x30\x40", is_extended_id=False,
+                             timestamp=time.time())])
+    finally:
+        io.stop()
+        crawler.shutdown()
+        can_log.close()
+    read = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
+    assert read == [(0x200, b"\x10\x20"), (0x100, b"\x30\x40")]
+
+
+def test_can_log_refuses_unknown_formats(tmp_path: Path) -> None:
+    with pytest.raises(CanOpenError, match="unknown format"):
+        CanLog(tmp_path / "traffic.txt")

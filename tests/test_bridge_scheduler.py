@@ -1,0 +1,73 @@
+"""Absolute-deadline pacing, overrun counting and the timing figures, on a scripted clock (no wall clock)."""
+
+from __future__ import annotations
+
+import pytest
+
+from bridge.scheduler import Scheduler
+
+
+class ScriptedClock:
+    """Time advances only by sleeping (plus a scripted lateness per wake-up) or by doing work."""
+
+    def __init__(self, lateness: list[float] | None = None) -> None:
+        self.now = 100.0
+        self.lateness = list(lateness or [])
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds + (self.lateness.pop(0) if self.lateness else 0.0)
+
+    def work(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def test_deadlines_stay_on_the_grid_despite_late_wakeups() -> None:
+    clock = ScriptedClock(lateness=[0.0, 0.003, 0.0, 0.001] * 50)
+    scheduler = Scheduler(0.01, clock=clock, sleep=clock.sleep)
+    wakes = []
+    for _ in range(200):
+        wakes.append(scheduler.wait())
+        clock.work(0.002)
+        scheduler.done()
+    # Wake k is its deadline plus the lateness of sleep k (wake 0 needs no sleep): no drift accumulates.
+    for k, wake in enumerate(wakes[1:], start=1):
+        assert wake - (100.0 + 0.01 * k) == pytest.approx([0.0, 0.003, 0.0, 0.001][(k - 1) % 4], abs=1e-9)
+    stats = scheduler.stats()
+    assert stats.overruns == 0 and stats.cycles == 200
+    assert stats.period_jitter_ms_max == pytest.approx(3.0, abs=1e-6)
+
+
+def test_overrun_is_counted_and_missed_deadlines_are_skipped() -> None:
+    clock = ScriptedClock()
+    scheduler = Scheduler(0.01, clock=clock, sleep=clock.sleep)
+    scheduler.wait()  # deadline 0 at t0
+    clock.work(0.025)  # the cycle takes 2.5 periods
+    scheduler.done()
+    assert scheduler.overruns == 1
+    # Deadlines 1 and 2 are gone; the next is deadline 3, still on the grid.
+    assert scheduler.next_deadline() == pytest.approx(100.03)
+    assert scheduler.wait() == pytest.approx(100.03)
+    clock.work(0.001)
+    scheduler.done()
+    assert scheduler.overruns == 1
+
+
+def test_latency_and_jitter_percentiles() -> None:
+    clock = ScriptedClock(lateness=[0.0] * 98 + [0.005, 0.0])
+    scheduler = Scheduler(0.01, clock=clock, sleep=clock.sleep)
+    for k in range(100):
+        scheduler.wait()
+        scheduler.done(latency_s=0.001 * (k % 5))
+    stats = scheduler.stats()
+    assert stats.latency_ms == pytest.approx(4.0)
+    assert stats.latency_ms_p99 == pytest.approx(4.0)
+    assert stats.period_jitter_ms_max == pytest.approx(5.0, abs=1e-6)
+    assert stats.as_dict()["overruns"] == 0
+
+
+def test_bad_period_is_refused() -> None:
+    with pytest.raises(ValueError, match="period"):
+        Scheduler(0.0)

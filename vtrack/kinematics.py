@@ -1,0 +1,120 @@
+"""The virtual wheeled robot of paper Section 2: a slipping tracked vehicle seen as an ideal diff drive.
+
+A skid-steered body turning with slip still moves rigidly, so one body point O' has no lateral
+velocity and the tracks behave like the wheels of a differential drive centred there with a
+virtual tread T'. Measuring (x_o', y_o', T') from body motion and belt speeds (Eq. 6), and mapping
+virtual-robot speeds to belt speeds and back (Eqs. 5 and 18), is all the controller needs.
+
+Belt-speed tuples follow the paper's order, RIGHT first: ``(v_r, v_l)``. REP-103 signs: the left
+track is at y = +gauge/2, yaw rate positive counter-clockwise, so turning left means v_r > v_l.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from vtrack.errors import NonFiniteError, VtrackError
+
+
+class UnobservableError(VtrackError):
+    """The motion carries no information on the virtual robot (|omega| too small for Eq. 6)."""
+
+
+def _require_finite(**values: float) -> None:
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise NonFiniteError(f"{name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class VirtualRobot:
+    """Virtual centre O' = (x, y) in the body frame (m) and full virtual tread T' (m).
+
+    VirtualRobot(0, 0, gauge) is the ideal differential drive without slip. A measured T' can be
+    <= 0 when the ground turns the body against the belts (e.g. on a slope); controllers need T' > 0.
+    """
+
+    x: float
+    y: float
+    tread: float
+
+    def __post_init__(self) -> None:
+        _require_finite(x=self.x, y=self.y, tread=self.tread)
+
+
+@dataclass(frozen=True, slots=True)
+class Motion:
+    """One measurement of body motion: time (s), velocity of the vehicle centre O in the body frame
+    (m/s), yaw rate (rad/s, CCW positive) and belt speeds (m/s, forward positive)."""
+
+    t: float
+    v_ox: float
+    v_oy: float
+    omega: float
+    v_l: float
+    v_r: float
+
+    def __post_init__(self) -> None:
+        _require_finite(t=self.t, v_ox=self.v_ox, v_oy=self.v_oy, omega=self.omega,
+                        v_l=self.v_l, v_r=self.v_r)
+
+
+def virtual_robot(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: float, *,
+                  omega_min: float = 1e-3) -> VirtualRobot:
+    """The virtual robot realised by a measured motion (paper Eq. 6, y sign corrected for y-left).
+
+    x_o' = -v_oy / w (zero lateral velocity there), y_o' = (2 v_ox - v_r - v_l) / (2 w),
+    T' = (v_r - v_l) / w. Raises UnobservableError when |w| < omega_min: the virtual centre runs
+    off to infinity as w -> 0 (straight driving), so there is nothing finite to report.
+    """
+    _require_finite(v_ox=v_ox, v_oy=v_oy, omega=omega, v_r=v_r, v_l=v_l, omega_min=omega_min)
+    if omega_min <= 0.0:
+        raise VtrackError(f"omega_min must be > 0, got {omega_min!r}")
+    if abs(omega) < omega_min:
+        raise UnobservableError(
+            f"yaw rate {omega!r} rad/s is below {omega_min} rad/s: the virtual robot (paper Eq. 6) "
+            f"is unobservable when not turning"
+        )
+    return VirtualRobot(
+        x=-v_oy / omega,
+        y=(2.0 * v_ox - v_r - v_l) / (2.0 * omega),
+        tread=(v_r - v_l) / omega,
+    )
+
+
+def robot_speeds(v_r: float, v_l: float, tread: float) -> tuple[float, float]:
+    """Virtual-robot speeds (V_o', w) from belt speeds, RIGHT belt first (paper Eq. 5).
+
+    V_o' = (v_r + v_l) / 2, w = (v_r - v_l) / T'.
+    """
+    _require_finite(v_r=v_r, v_l=v_l, tread=tread)
+    if tread == 0.0:
+        raise VtrackError("tread must be non-zero to turn belt speeds into a yaw rate (paper Eq. 5)")
+    return 0.5 * (v_r + v_l), (v_r - v_l) / tread
+
+
+def belt_speeds(v: float, omega: float, tread: float) -> tuple[float, float]:
+    """Belt speed references (v_r, v_l), RIGHT belt first, for virtual-robot speeds (paper Eq. 18).
+
+    v_r = V + w T'/2, v_l = V - w T'/2 (the inverse of Eq. 5).
+    """
+    _require_finite(v=v, omega=omega, tread=tread)
+    half = 0.5 * omega * tread
+    return v + half, v - half
+
+
+def saturate_belts(v_r: float, v_l: float, limit: float) -> tuple[float, float, bool]:
+    """Scale (v_r, v_l), RIGHT belt first, by one common factor so neither exceeds `limit` (m/s).
+
+    A common factor keeps the ratio v_r : v_l and hence the commanded curvature w / V: the vehicle
+    slows down on the intended path instead of leaving it. Returns (v_r, v_l, saturated).
+    """
+    _require_finite(v_r=v_r, v_l=v_l, limit=limit)
+    if limit <= 0.0:
+        raise VtrackError(f"belt speed limit must be > 0, got {limit!r}")
+    peak = max(abs(v_r), abs(v_l))
+    if peak <= limit:
+        return v_r, v_l, False
+    scale = limit / peak
+    return v_r * scale, v_l * scale, True

@@ -1,0 +1,155 @@
+"""Tracking metrics of one run and their spread over seeds: the figures the benchmark and the demo report.
+
+Pure functions on arrays sampled at the control rate. The position error is that of the vehicle centre
+against the desired trajectory *at the same time* (not the nearest point of the path), so falling behind
+counts as error, as it does for a timed trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vtrack.errors import NonFiniteError, VtrackError
+
+Floats = Sequence[float] | np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class RunMetrics:
+    """The figures of one tracking run (SI units)."""
+
+    rms_m: float  # RMS position error of the vehicle centre
+    max_m: float  # maximum position error of the vehicle centre
+    final_m: float  # position error at the last sample
+    heading_rms_rad: float  # RMS of wrap(theta - theta_desired)
+    effort_mps: float  # RMS commanded belt speed over both belts
+    effort_rate_mps2: float  # RMS rate of change of the belt commands (chatter shows here)
+    saturation_s: float  # time during which the belt commands were saturated
+    duration_s: float  # time span the metrics cover
+
+
+@dataclass(frozen=True, slots=True)
+class SeedSummary:
+    """Mean and spread (sample standard deviation; 0 for a single value) of one figure over seeds."""
+
+    mean: float
+    spread: float
+    n: int
+
+
+def _column(name: str, values: Floats, n: int | None) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if array.ndim != 1:
+        raise VtrackError(f"metrics input {name} must be one-dimensional, got shape {array.shape}")
+    if n is not None and array.shape[0] != n:
+        raise VtrackError(f"metrics input {name} has {array.shape[0]} samples, expected {n}")
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise NonFiniteError(f"metrics input {name} is not finite at sample {int(bad[0])}: {array[bad[0]]!r}")
+    return array
+
+
+def _wrap(angles: np.ndarray) -> np.ndarray:
+    return (angles + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _hold_intervals(t: np.ndarray) -> np.ndarray:
+    """Duration each sample holds for (zero-order hold); the last sample holds for the median interval."""
+    if t.size < 2:
+        return np.zeros_like(t)
+    steps = np.diff(t)
+    if np.any(steps <= 0.0):
+        index = int(np.flatnonzero(steps <= 0.0)[0]) + 1
+        raise VtrackError(f"metrics input t must be strictly increasing, not at sample {index}")
+    return np.append(steps, np.median(steps))
+
+
+def position_errors(
+    x: Floats,
+    y: Floats,
+    desired_x: Floats,
+    desired_y: Floats,
+) -> np.ndarray:
+    """Euclidean distance of the vehicle centre from the desired point at each sample (m)."""
+    ax = _column("x", x, None)
+    n = ax.shape[0]
+    ex = ax - _column("desired_x", desired_x, n)
+    return np.hypot(ex, _column("y", y, n) - _column("desired_y", desired_y, n))
+
+
+def desired_at(arrays: Mapping[str, np.ndarray], times: Floats) -> dict[str, np.ndarray]:
+    """The desired x, y, theta at `times` (trajectory time), linearly interpolated and clamped at the ends.
+
+    `arrays` holds the trajectory's columns "t", "x", "y", "theta" (as `Trajectory.arrays()` gives them);
+    the heading is interpolated on the circle (unwrapped first) and returned wrapped.
+    """
+    t_ref = _column("trajectory t", arrays["t"], None)
+    n = t_ref.shape[0]
+    query = _column("times", times, None)
+    theta = np.unwrap(_column("trajectory theta", arrays["theta"], n))
+    return {
+        "x": np.interp(query, t_ref, _column("trajectory x", arrays["x"], n)),
+        "y": np.interp(query, t_ref, _column("trajectory y", arrays["y"], n)),
+        "theta": _wrap(np.interp(query, t_ref, theta)),
+    }
+
+
+def run_metrics(
+    t: Floats,
+    x: Floats,
+    y: Floats,
+    theta: Floats,
+    desired: Mapping[str, Floats],
+    *,
+    cmd_left: Floats,
+    cmd_right: Floats,
+    saturated: Sequence[bool] | np.ndarray,
+) -> RunMetrics:
+    """Metrics of one run from the actual path, the desired path at the same times and the belt commands.
+
+    All inputs are per control cycle and of equal length; `desired` holds "x", "y", "theta" (see
+    `desired_at`). Saturation time and the command rate weight each sample by its hold interval.
+    """
+    times = _column("t", t, None)
+    n = times.shape[0]
+    if n == 0:
+        raise VtrackError("metrics need at least one sample, got none")
+    hold = _hold_intervals(times)
+    errors = position_errors(x, y, desired["x"], desired["y"])
+    if errors.shape[0] != n:
+        raise VtrackError(f"metrics input x has {errors.shape[0]} samples, expected {n}")
+    heading = _wrap(_column("theta", theta, n) - _column("desired theta", desired["theta"], n))
+    left = _column("cmd_left", cmd_left, n)
+    right = _column("cmd_right", cmd_right, n)
+    sat = np.asarray(saturated, dtype=bool)
+    if sat.shape != (n,):
+        raise VtrackError(f"metrics input saturated has shape {sat.shape}, expected ({n},)")
+    if n >= 2:
+        steps = np.diff(times)
+        rates = np.concatenate((np.diff(left) / steps, np.diff(right) / steps))
+        effort_rate = float(np.sqrt(np.mean(rates**2)))
+    else:
+        effort_rate = 0.0
+    return RunMetrics(
+        rms_m=float(np.sqrt(np.mean(errors**2))),
+        max_m=float(np.max(errors)),
+        final_m=float(errors[-1]),
+        heading_rms_rad=float(np.sqrt(np.mean(heading**2))),
+        effort_mps=float(np.sqrt(np.mean((left**2 + right**2) / 2.0))),
+        effort_rate_mps2=effort_rate,
+        saturation_s=float(np.sum(hold[sat])),
+        duration_s=float(np.sum(hold)),
+    )
+
+
+def summarise(values: Floats) -> SeedSummary:
+    """Mean and sample standard deviation of one figure over seeds (finite values, at least one)."""
+    array = _column("values", values, None)
+    if array.shape[0] == 0:
+        raise VtrackError("cannot summarise an empty set of runs")
+    spread = float(np.std(array, ddof=1)) if array.shape[0] > 1 else 0.0
+    return SeedSummary(mean=float(np.mean(array)), spread=spread, n=int(array.shape[0]))

@@ -1,0 +1,163 @@
+"""The trajectory upload payload: one parser used by the vehicle service and the ground station alike,
+so an upload refused on the vehicle is refused, with the same sentence, before it is sent.
+
+Payload (JSON object):
+  {"samples": {"t": [...], "x": [...], "y": [...], "theta": [...], "v": [...], "omega": [...]}}
+  or {"waypoints": [[x, y], ...], "speed": m/s}
+  optional "frame": "world" (default) or "vehicle" (relative to the vehicle's pose at acceptance).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from vtrack.errors import InfeasibleError, NonFiniteError, TrajectoryError
+from vtrack.geometry import Pose2D
+from vtrack.paths import through_waypoints
+from vtrack.trajectory import FIELDS, Trajectory, TrajectoryLimits, check_feasible
+
+MAX_PAYLOAD_BYTES = 10_000_000
+FRAMES = ("world", "vehicle")
+WAYPOINT_RADIUS_MARGIN = 1.25
+"""Waypoint corners are rounded no tighter than this times x_o_bound, so Eq. 11 stays solvable."""
+_KEYS = ("samples", "waypoints", "speed", "frame")
+
+
+def parse_trajectory_payload(data: bytes | str | Mapping[str, Any], *, limits: TrajectoryLimits,
+                             x_o_bound: float, current_pose: Pose2D | None,
+                             max_bytes: int = MAX_PAYLOAD_BYTES) -> Trajectory:
+    """Parse, validate and build the trajectory of an upload, in the world frame.
+
+    Every refusal is a TrajectoryError with a sentence saying what is wrong and where: size, JSON
+    syntax (line and column), types, keys, columns, the trajectory checks (finite, t from 0 and
+    increasing, V > 0, limits, Eqs. 8-10) and the feasibility of Eq. 11 for |x_o'| <= x_o_bound.
+    A dict is taken as already-decoded JSON (its size is bounded by limits.max_samples instead).
+    """
+    payload = _decode(data, max_bytes)
+    unknown = sorted(set(payload) - set(_KEYS))
+    if unknown:
+        raise TrajectoryError(f"payload has unknown key(s) {', '.join(map(repr, unknown))}; "
+                              f"allowed keys are {', '.join(map(repr, _KEYS))}")
+    frame = payload.get("frame", "world")
+    if frame not in FRAMES:
+        raise TrajectoryError(f"payload \"frame\" must be \"world\" or \"vehicle\", got {frame!r}")
+    if frame == "vehicle":
+        if current_pose is None:
+            raise TrajectoryError("payload frame \"vehicle\" needs the vehicle's current pose, "
+                                  "which is unknown")
+        for name in ("x", "y", "theta"):
+            value = getattr(current_pose, name)
+            if not math.isfinite(value):
+                raise NonFiniteError(f"current pose {name} must be finite, got {value!r}")
+    has_samples, has_waypoints = "samples" in payload, "waypoints" in payload
+    if has_samples == has_waypoints:
+        raise TrajectoryError("payload must have exactly one of \"samples\" or \"waypoints\"")
+    if has_samples:
+        if "speed" in payload:
+            raise TrajectoryError("payload key \"speed\" belongs with \"waypoints\", not with \"samples\"")
+        trajectory = _from_samples(payload["samples"], limits)
+    else:
+        trajectory = _from_waypoints(payload["waypoints"], payload.get("speed"), limits, x_o_bound)
+    if frame == "vehicle":
+        trajectory = trajectory.transformed(current_pose)
+    try:
+        check_feasible(trajectory, x_o_bound)
+    except InfeasibleError as exc:
+        raise TrajectoryError(str(exc)) from exc
+    return trajectory
+
+
+def trajectory_to_payload(trajectory: Trajectory) -> dict[str, Any]:
+    """The world-frame samples payload of a trajectory: JSON-serialisable, parses back to the same samples."""
+    arrays = trajectory.arrays()
+    return {"samples": {name: arrays[name].tolist() for name in FIELDS}, "frame": "world"}
+
+
+def _decode(data: bytes | str | Mapping[str, Any], max_bytes: int) -> Mapping[str, Any]:
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    if isinstance(data, bytes | bytearray | memoryview):
+        if len(data) > max_bytes:
+            raise TrajectoryError(f"payload is {len(data)} bytes, more than the limit of {max_bytes} bytes")
+        try:
+            text = bytes(data).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise TrajectoryError(f"payload is not UTF-8 text: bad byte at offset {exc.start}") from None
+        try:
+            data = json.loads(text)  # NaN and Infinity parse, then are refused with their place
+        except json.JSONDecodeError as exc:
+            raise TrajectoryError(f"payload is malformed JSON at line {exc.lineno} column {exc.colno}: "
+                                  f"{exc.msg}") from None
+    if not isinstance(data, Mapping):
+        raise TrajectoryError(f"payload must be a JSON object, got {_kind(data)}")
+    return data
+
+
+def _kind(value: Any) -> str:
+    """The JSON name of a decoded value's type, for messages."""
+    names = {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null",
+             int: "number", float: "number"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TrajectoryError(f"{where} must be a number, got {_kind(value)} {value!r}"[:200])
+    try:
+        number = float(value)
+    except OverflowError:
+        raise TrajectoryError(f"{where} = {value} is too large to be a number") from None
+    if not math.isfinite(number):
+        raise TrajectoryError(f"{where} = {number!r} is not finite")
+    return number
+
+
+def _from_samples(samples: Any, limits: TrajectoryLimits) -> Trajectory:
+    if not isinstance(samples, Mapping):
+        raise TrajectoryError(f"payload \"samples\" must be an object of columns, got {_kind(samples)}")
+    unknown = sorted(set(samples) - set(FIELDS))
+    if unknown:
+        raise TrajectoryError(f"payload \"samples\" has unknown column(s) {', '.join(map(repr, unknown))}; "
+                              f"columns are {', '.join(FIELDS)}")
+    missing = [name for name in FIELDS if name not in samples]
+    if missing:
+        raise TrajectoryError(f"payload \"samples\" is missing column(s) {', '.join(missing)}")
+    columns: dict[str, list[float]] = {}
+    for name in FIELDS:
+        values = samples[name]
+        if not isinstance(values, list):
+            raise TrajectoryError(f"samples column {name} must be a list of numbers, got {_kind(values)}")
+        if len(values) > limits.max_samples:
+            raise TrajectoryError(f"samples column {name} has {len(values)} samples, more than the limit "
+                                  f"{limits.max_samples}")
+        columns[name] = [_number(value, f"samples {name}[{i}]") for i, value in enumerate(values)]
+    lengths = {name: len(values) for name, values in columns.items()}
+    if len(set(lengths.values())) > 1:
+        raise TrajectoryError("samples columns must have equal lengths, got "
+                              + ", ".join(f"{name}: {n}" for name, n in lengths.items()))
+    return Trajectory.from_samples(**columns, limits=limits)
+
+
+def _from_waypoints(waypoints: Any, speed: Any, limits: TrajectoryLimits, x_o_bound: float) -> Trajectory:
+    if speed is None:
+        raise TrajectoryError("payload with \"waypoints\" needs \"speed\" (m/s)")
+    speed = _number(speed, "payload \"speed\"")
+    if speed <= 0.0:
+        raise TrajectoryError(f"payload \"speed\" = {speed!r} m/s must be > 0 (paper assumption V_od > 0)")
+    if speed > limits.max_speed:
+        raise TrajectoryError(f"payload \"speed\" = {speed!r} m/s exceeds the speed limit "
+                              f"{limits.max_speed} m/s")
+    if not isinstance(waypoints, list):
+        raise TrajectoryError(f"payload \"waypoints\" must be a list of [x, y] pairs, got {_kind(waypoints)}")
+    if len(waypoints) > limits.max_samples:
+        raise TrajectoryError(f"payload has {len(waypoints)} waypoints, more than the limit "
+                              f"{limits.max_samples}")
+    points = []
+    for i, point in enumerate(waypoints):
+        if not isinstance(point, list) or len(point) != 2:
+            raise TrajectoryError(f"waypoint {i} must be an [x, y] pair, got {point!r}"[:200])
+        points.append((_number(point[0], f"waypoint {i} x"), _number(point[1], f"waypoint {i} y")))
+    return through_waypoints(points, speed, limits, min_radius=WAYPOINT_RADIUS_MARGIN * x_o_bound)

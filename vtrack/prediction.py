@@ -1,0 +1,186 @@
+"""Prediction of the virtual robot a few control steps ahead (paper Section 4).
+
+Each cycle the measured motion gives the homogeneous vector h (Eq. 19); its point on the unit
+sphere, kept continuous across antipodes, gives longitude and latitude (beta, gamma), and each is
+predicted `horizon_steps` ahead by an online AR model, then turned back into (x_o', y_o') by
+Eq. 21. The models are AR models of the increments (vtrack.ar.IntegratedAR): they do not care
+where an unwrapped longitude sits, extrapolate ramps and hold when untrained.
+
+The tread T' = (v_r - v_l)/w is singular at w = 0 like the centre. It is predicted as the angle
+phi = atan2(w, v_r - v_l), taken modulo pi (the pair (v_r - v_l, w) and its negative give the
+same T') and unwrapped, so T' = cot(phi) is continuous through a change of turning direction;
+phi is fed only while |w| >= omega_min, where the ratio is measurable.
+
+No information, no update: while |h| < min_information (standstill, straight driving without
+slip) the sphere models are not fed and the last prediction is held; near the chart's pole
+(pure sideways sliding) only the longitude is held. After a pause a model restarts its series
+so the gap is not mistaken for a step. Every output is finite and within the configured bounds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass
+
+from vtrack.ar import IntegratedAR
+from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
+from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
+
+
+@dataclass(frozen=True, slots=True)
+class PredictorConfig:
+    """Settings of SphereArPredictor (SI units; steps are calls to `update`, one per control cycle).
+
+    min_information is a bound on |h| = |w| * sqrt(1 + x_o'^2 + y_o'^2) in mixed units
+    (m/s for the slip components, rad/s for w), above the noise of the estimated velocities.
+    """
+
+    order: int = 3
+    forgetting: float = 0.99  # effective window 1/(1 - 0.99) = 100 samples = 1 s at 100 Hz
+    horizon_steps: int = 3
+    min_information: float = 0.02
+    x_bound: float = 0.5
+    y_bound: float = 0.5
+    tread_bounds: tuple[float, float] = (0.15, 1.5)
+    omega_min: float = 0.05
+    pole_margin: float = math.radians(5.0)  # hold beta within this angle of the chart's pole
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.order, int) or self.order < 1:
+            raise VtrackError(f"predictor order must be an integer >= 1, got {self.order!r}")
+        if not (0.0 < self.forgetting <= 1.0):
+            raise VtrackError(f"predictor forgetting must lie in (0, 1], got {self.forgetting!r}")
+        if not isinstance(self.horizon_steps, int) or self.horizon_steps < 0:
+            raise VtrackError(f"predictor horizon_steps must be an integer >= 0, got {self.horizon_steps!r}")
+        for name in ("min_information", "x_bound", "y_bound", "omega_min"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise VtrackError(f"predictor {name} must be finite and > 0, got {value!r}")
+        low, high = self.tread_bounds
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low < high):
+            raise VtrackError(f"predictor tread_bounds must satisfy 0 < min < max, got {self.tread_bounds!r}")
+        if not (0.0 <= self.pole_margin < math.pi / 2):
+            raise VtrackError(f"predictor pole_margin must lie in [0, pi/2), got {self.pole_margin!r}")
+
+
+def tread_angle(v_r: float, v_l: float, omega: float) -> float:
+    """phi = atan2(w, v_r - v_l), so that T' = cot(phi) (paper Eq. 6's T' = (v_r - v_l)/w)."""
+    return math.atan2(omega, v_r - v_l)
+
+
+def tread_from_angle(phi: float, bounds: tuple[float, float]) -> float:
+    """T' = cot(phi) clipped to bounds (never inf or NaN); a negative T' gives the minimum."""
+    low, high = bounds
+    s, c = math.sin(phi), math.cos(phi)
+    if s < 0.0:  # cot has period pi: use the representative with sin(phi) >= 0
+        s, c = -s, -c
+    if c >= high * s:
+        return high
+    if c <= low * s:
+        return low
+    return c / s
+
+
+class SphereArPredictor:
+    """The paper's prediction of the virtual robot: sphere projection and AR models (Section 4)."""
+
+    def __init__(self, config: PredictorConfig, initial: VirtualRobot) -> None:
+        if not all(math.isfinite(v) for v in (initial.x, initial.y, initial.tread)):
+            raise NonFiniteError(f"initial virtual robot must be finite, got {initial!r}")
+        self._config = config
+        self._initial = initial
+        self._track = SphereTrack()
+        self._beta = IntegratedAR(config.order, config.forgetting)
+        self._gamma = IntegratedAR(config.order, config.forgetting)
+        self._phi = IntegratedAR(config.order, config.forgetting)
+        self._cos_pole = math.cos(config.pole_margin)
+        self.reset()
+
+    @property
+    def config(self) -> PredictorConfig:
+        return self._config
+
+    @property
+    def measured(self) -> VirtualRobot | None:
+        """The last virtual robot measured by paper Eq. 6 (None until |w| first exceeds omega_min)."""
+        return self._measured
+
+    @property
+    def predicted(self) -> VirtualRobot:
+        """The last prediction (the initial robot before any informative motion)."""
+        return self._predicted
+
+    @property
+    def sphere(self) -> tuple[float, float]:
+        """The latest measured (beta, gamma) on the sphere, rad (beta unwrapped), for logging."""
+        return self._track.beta, self._track.gamma
+
+    def reset(self) -> None:
+        """Forget everything: back to the initial robot."""
+        self._track.reset()
+        for model in (self._beta, self._gamma, self._phi):
+            model.reset()
+        self._measured: VirtualRobot | None = None
+        self._predicted = self._initial
+        init = self._initial
+        # Start the (beta, gamma, phi) series at the initial robot so a prediction before the first
+        # informative sample reconstructs it.
+        self._beta_hat, self._gamma_hat = to_lonlat(_unit((init.x, init.y, 1.0)))
+        self._phi_hat = math.atan2(1.0, init.tread)
+        self._phi_last: float | None = None
+        self._sphere_fed = False
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        """Feed one cycle's measured motion; return the virtual robot predicted horizon_steps ahead."""
+        cfg = self._config
+        v_ox, v_oy, omega, v_l, v_r = motion.v_ox, motion.v_oy, motion.omega, motion.v_l, motion.v_r
+        h = homogeneous(v_ox, v_oy, omega, v_r, v_l)  # raises NonFiniteError on bad input
+        with contextlib.suppress(UnobservableError):  # hold the last measurement when not turning
+            self._measured = virtual_robot(v_ox, v_oy, omega, v_r, v_l, omega_min=cfg.omega_min)
+        k = cfg.horizon_steps
+        if math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) >= cfg.min_information:
+            self._feed_sphere(h, k)
+        elif self._sphere_fed:
+            self._sphere_fed = False  # a pause: the next informative sample starts a new segment
+            self._beta.restart()
+            self._gamma.restart()
+        if abs(omega) >= cfg.omega_min:
+            phi = self._feed_tread(tread_angle(v_r, v_l, omega))
+            self._phi_hat = self._phi.predict(k) if k else phi
+        elif self._phi_last is not None:
+            self._phi_last = None
+            self._phi.restart()
+        gamma = max(-math.pi / 2, min(math.pi / 2, self._gamma_hat))
+        x, y = reconstruct(self._beta_hat, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
+        self._predicted = VirtualRobot(x, y, tread_from_angle(self._phi_hat, cfg.tread_bounds))
+        return self._predicted
+
+    def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
+        """Feed the sphere models and update the predicted (beta, gamma)."""
+        beta, gamma = self._track.update(h)
+        self._sphere_fed = True
+        self._gamma.update(gamma)
+        self._gamma_hat = self._gamma.predict(k) if k else gamma
+        point = self._track.point
+        if point is not None and abs(point[0]) < self._cos_pole:
+            self._beta.update(beta)
+            self._beta_hat = self._beta.predict(k) if k else beta
+        elif self._beta.last is not None:
+            self._beta.restart()  # longitude is meaningless at the chart's pole: hold it
+
+    def _feed_tread(self, phi: float) -> float:
+        """Unwrap phi modulo pi against the previous sample, feed it and return it."""
+        previous = self._phi_last
+        if previous is None:
+            previous = self._phi_hat
+        phi = previous + ((phi - previous + math.pi / 2) % math.pi - math.pi / 2)
+        self._phi_last = phi
+        self._phi.update(phi)
+        return phi
+
+
+def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return (v[0] / n, v[1] / n, v[2] / n)
