@@ -132,7 +132,8 @@ class ControlLoop:
         self._events: list[Event] = []
         self._paths: list[DesiredPath] = []
         self._previous_state = BridgeState.IDLE
-        self.timing: LoopStats = IDLE_STATS
+        self.timing: LoopStats = IDLE_STATS  # the scheduler's figures, refreshed by the shell
+        self.period_ms = 1e3 * config.period_s  # this cycle's measured period, set by the shell
         # This cycle's outputs.
         self._estimate: Estimate | None = None
         self._robot: VirtualRobot = self.strategy.source.update(Motion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -327,7 +328,7 @@ class ControlLoop:
             predicted=_robot_tuple(robot), virtual_centre=(pose.x + ox, pose.y + oy),
             measured=None if self._measured is None else _robot_tuple(self._measured),
             sphere=self._sphere(), desired=self._desired, error=self._error,
-            period_ms=self.timing.period_ms, latency_ms=1e3 * (self.latency_s or 0.0),
+            period_ms=self.period_ms, latency_ms=1e3 * (self.latency_s or 0.0),
         )
 
     def _sphere(self) -> tuple[float, float] | None:
@@ -450,6 +451,11 @@ class ControlLoop:
         events, paths = self._events, self._paths
         self._events, self._paths = [], []
         return events, paths
+
+    @property
+    def trajectory_start(self) -> float:
+        """Vehicle time at which the current trajectory was accepted (its t = 0)."""
+        return self._t_start
 
     @property
     def progress(self) -> float:

@@ -95,6 +95,11 @@ class Scheduler:
         """The clock reading of deadline 0."""
         return self._t0
 
+    @property
+    def latest_period_s(self) -> float:
+        """The period measured at the latest wake-up (0 before the second)."""
+        return self._latest_period
+
     def next_deadline(self) -> float:
         """The clock time of the next deadline."""
         return self._t0 + self._k * self.period_s

@@ -2,8 +2,9 @@
 
 The DBC (crawler.dbc) is the single source of truth. At import every message's bit layout (start bit,
 length, scale, offset, signedness, limits) is read from the cantools database and turned into plain
-tuples, so encode and decode are integer arithmetic on one Python int (a few microseconds per frame,
-against cantools' tens). Tests hold this fast path byte-identical to cantools' own encode/decode.
+tuples, so encode and decode are integer arithmetic on one Python int: about a microsecond or two per
+frame, with the CRC and range checks included (tools/bench_codec.py measures it against a codec built on
+cantools' encode/decode). Tests hold this fast path byte-identical to cantools' own encode/decode.
 
 Rounding is Python's round() (half to even), as in cantools; the C code generated with --use-round
 rounds half away from zero, so the two can differ by one LSB only on an exact tie.
@@ -263,7 +264,11 @@ def encode(msg: Message, counter: int = 0) -> tuple[int, bytes]:
         layout.enc, layout.fields(msg), strict=True
     ):
         if kind == _FLOAT:
-            if not lo <= value <= hi:  # also false for NaN
+            try:
+                in_range = lo <= value <= hi  # false for NaN
+            except TypeError:
+                raise EncodeRangeError(layout.name, signal.name, value, "expected a number") from None
+            if not in_range:
                 raise EncodeRangeError(layout.name, signal.name, value,
                                        f"outside [{lo}, {hi}] {signal.unit or ''}".rstrip())
             raw = round((value - offset) / scale)

@@ -176,7 +176,7 @@ def _shear_path(xe, half, yk, vy, sx, w, kk, speed, front, out, dj):
 
 
 @njit(cache=True)
-def _substep(st, ctrl, p, ground, xe, h, scratch, jac, q):
+def _substep(st, ctrl, p, ground, xe, h, scratch, jmem, jac, q):
     """One linearly implicit substep of length h: (M - h J) dq = h Q(q), q = (v_x, v_y, w, v_bl, v_br)."""
     m = p[P_MASS]
     d = p[P_COG_X]
@@ -242,14 +242,30 @@ def _substep(st, ctrl, p, ground, xe, h, scratch, jac, q):
             q[1] += fy
             q[2] += -yk * fx + x * fy
             q[bi] -= fx
-            # secant stiffness |tau| / |j|, bounded by the shear curve's initial slope tau_max / K
-            jmag = math.sqrt(out[2, i] * out[2, i] + out[3, i] * out[3, i])
+            # stiffness of the element's force in j for the implicit step: across j the secant
+            # |tau|/|j| (bounded by the shear curve's initial slope tau_max/K); along j the tangent
+            # tau_max (1 - |phi|)/K while |j| grows (so a spinning belt cannot overshoot the strength)
+            # and the secant while it shrinks (so slip cannot jump through zero: no chatter)
+            jxi = out[2, i]
+            jyi = out[3, i]
+            jmag = math.sqrt(jxi * jxi + jyi * jyi)
             phmag = math.sqrt(out[0, i] * out[0, i] + out[1, i] * out[1, i])
-            sec = fmax / kk if phmag * kk >= jmag else fmax * phmag / jmag
+            c_perp = fmax / kk if phmag * kk >= jmag else fmax * phmag / jmag
+            c_rad = fmax * (1.0 - phmag) / kk if jmag > jmem[k, i] else c_perp
+            jmem[k, i] = jmag
+            if jmag > 1e-15:
+                ux = jxi / jmag
+                uy = jyi / jmag
+            else:
+                ux = 1.0
+                uy = 0.0
+            dxx = c_perp + (c_rad - c_perp) * ux * ux
+            dyy = c_perp + (c_rad - c_perp) * uy * uy
+            dxy = (c_rad - c_perp) * ux * uy
             for c in range(4):
                 col = c if c < 3 else bi
-                gx = -sec * dj[c, i]
-                gy = -sec * dj[4 + c, i]
+                gx = -(dxx * dj[c, i] + dxy * dj[4 + c, i])
+                gy = -(dxy * dj[c, i] + dyy * dj[4 + c, i])
                 jac[0, col] += gx
                 jac[1, col] += gy
                 jac[2, col] += -yk * gx + x * gy
@@ -316,7 +332,7 @@ def _substep(st, ctrl, p, ground, xe, h, scratch, jac, q):
 
 
 @njit(cache=True)
-def advance(st, ctrl, p, ground, xe, n_steps, ring, ring_start):
+def advance(st, ctrl, p, ground, xe, jmem, n_steps, ring, ring_start):
     """Advance `n_steps` physics steps, writing the state after each into ring[(ring_start + i) % len]."""
     dt = p[P_DT]
     nsub = int(p[P_NSUB])
@@ -338,7 +354,7 @@ def advance(st, ctrl, p, ground, xe, n_steps, ring, ring_start):
         vx0 = st[VX]
         vy0 = st[VY]
         for _ in range(nsub):
-            _substep(st, ctrl, p, ground, xe, h, scratch, jac, q)
+            _substep(st, ctrl, p, ground, xe, h, scratch, jmem, jac, q)
         w = st[WZ]
         st[AX] = (st[VX] - vx0) / dt - w * st[VY]
         st[AY] = (st[VY] - vy0) / dt + w * st[VX]
@@ -378,6 +394,7 @@ class Physics:
         self.state[X], self.state[Y], self.state[TH] = x0, y0, theta0
         self.ctrl = np.zeros(N_CTRL)
         self.ground = np.zeros((2, 4))
+        self.jmem = np.zeros((2, n))  # |j| per element at the last substep (growth test of the Jacobian)
         self.ring = np.zeros((ring_size, N_STATE))
         self.ring[:] = self.state
         self.steps = 0  # physics steps done; the ring row of step k (state at t = k dt) is k % ring_size
@@ -396,11 +413,12 @@ class Physics:
         self.ctrl[:] = (left, right, rate, float(left_on), float(right_on))
 
     def advance(self, n_steps: int) -> None:
-        """Integrate n_steps fixed steps; the states are kept in the ring (see `row`)."""
-        if n_steps > 0:
-            advance(self.state, self.ctrl, self.params, self.ground, self.xe, n_steps, self.ring,
-                    self.steps + 1)
-            self.steps += n_steps
+        """Integrate n_steps (>= 0) fixed steps; the states are kept in the ring (see `row`)."""
+        if self._grounds[0] is None:
+            raise RuntimeError("Physics.set_ground must be called before advance")
+        advance(self.state, self.ctrl, self.params, self.ground, self.xe, self.jmem, n_steps, self.ring,
+                self.steps + 1)
+        self.steps += n_steps
 
     def row(self, step: int) -> np.ndarray:
         """State after physics step `step` (must be within the ring's memory)."""

@@ -117,6 +117,8 @@ SCENARIOS: dict[str, Scenario] = {
     )
 }
 SCENARIO_NAMES: tuple[str, ...] = tuple(SCENARIOS)
+CALIBRATION = Scenario("calibration", "the 2 m figure-eight at 0.3 m/s on concrete, for identifying the "
+                       "fixed controller's constant parameters (turns both ways)", _figure_eight)
 BENCH_SCENARIOS: tuple[str, ...] = ("circle", "figure-eight", "s-curve", "square", "slope")
 """The issue's five scenarios, the bench's default grid (the demo's scenario is the sixth)."""
 

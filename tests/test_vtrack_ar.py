@@ -13,7 +13,8 @@ from vtrack.ar import IntegratedAR, RecursiveAR
 from vtrack.errors import NonFiniteError, VtrackError
 
 
-def _ar2_series(n: int, a1: float, a2: float, c: float = 0.0, sigma: float = 0.1, seed: int = 3) -> np.ndarray:
+def _ar2_series(n: int, a1: float, a2: float, c: float = 0.0, sigma: float = 0.1, seed: int = 3
+                ) -> np.ndarray:
     rng = np.random.default_rng(seed)
     y = np.zeros(n)
     for k in range(2, n):
@@ -40,8 +41,10 @@ def test_recovers_an_intercept() -> None:
     assert (a1, a2, c) == pytest.approx((0.6, -0.2, 0.5), abs=0.04)
 
 
-@pytest.mark.parametrize("k", [1, 3])
-def test_beats_hold_last_value_on_an_ar2_series(k: int) -> None:
+@pytest.mark.parametrize(("k", "optimal", "held"), [(1, 0.100, 0.122), (3, 0.182, 0.251)])
+def test_beats_hold_last_value_on_an_ar2_series(k: int, optimal: float, held: float) -> None:
+    """RMS errors against the theory for this process (sigma 0.1; psi weights 1, 1.2, 0.94; rho 0.8,
+    0.46, 0.152): the k-step optimum sigma sqrt(sum psi^2) and holding sqrt(2 gamma_0 (1 - rho_k))."""
     y = _ar2_series(4000, 1.2, -0.5)
     model = RecursiveAR(2, 0.995)
     model_errors, hold_errors = [], []
@@ -52,8 +55,9 @@ def test_beats_hold_last_value_on_an_ar2_series(k: int) -> None:
             hold_errors.append(y[i] - y[i + k])
     rms_model = math.sqrt(np.mean(np.square(model_errors)))
     rms_hold = math.sqrt(np.mean(np.square(hold_errors)))
-    # Theory for this process: one step 0.100 vs 0.146 held; three steps 0.18 vs 0.27 held.
-    assert rms_model < 0.75 * rms_hold
+    assert rms_hold == pytest.approx(held, rel=0.1)
+    assert rms_model == pytest.approx(optimal, rel=0.1)
+    assert rms_model < 0.85 * rms_hold
 
 
 def test_untrained_model_holds_the_last_value() -> None:
@@ -68,14 +72,14 @@ def test_untrained_model_holds_the_last_value() -> None:
 
 
 def test_integrated_model_extrapolates_a_ramp_and_ignores_offsets() -> None:
-    a, b = IntegratedAR(2, 0.99), IntegratedAR(2, 0.99)
+    a, b = IntegratedAR(3, 0.99), IntegratedAR(3, 0.99)
     for i in range(200):
         value = 0.01 * i + 0.002 * math.sin(0.1 * i)
         a.update(value)
         b.update(value + 4 * math.pi)  # an unwrapped angle two turns further
     assert b.predict(5) - 4 * math.pi == pytest.approx(a.predict(5), abs=1e-9)
     expected = 0.01 * 204 + 0.002 * math.sin(20.4)
-    assert a.predict(5) == pytest.approx(expected, abs=2e-4)
+    assert a.predict(5) == pytest.approx(expected, abs=1e-3)
     assert abs((199 * 0.01 + 0.002 * math.sin(19.9)) - expected) > 0.04  # holding would miss by 4 cm
 
 

@@ -18,7 +18,8 @@ rates = st.floats(0.01, 2.0).flatmap(lambda w: st.sampled_from((w, -w)))
 
 
 @given(v_ox=speeds, v_oy=speeds, omega=rates, v_r=speeds, v_l=speeds)
-def test_sphere_round_trip_reproduces_eq6(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: float) -> None:
+def test_sphere_round_trip_reproduces_eq6(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: float
+                                          ) -> None:
     robot = virtual_robot(v_ox, v_oy, omega, v_r, v_l)
     beta, gamma = to_lonlat(project(homogeneous(v_ox, v_oy, omega, v_r, v_l)))
     x, y = reconstruct(beta, gamma, x_bound=1e6, y_bound=1e6)
@@ -64,28 +65,37 @@ def test_chart_round_trip() -> None:
         assert from_lonlat(*to_lonlat(p)) == pytest.approx(p, abs=1e-12)
 
 
-def test_track_is_continuous_through_a_ccw_to_cw_switch() -> None:
-    """w sweeps from +0.5 to -0.5 rad/s with a fixed virtual robot plus a small constant slip.
+def _switching_motion(w: float, slip: float) -> tuple[float, float, float]:
+    """h for a fixed virtual robot (x_o' 0.05, y_o' 0.02, T' 0.4) at yaw rate w plus a longitudinal slip."""
+    x_o, y_o = 0.05, 0.02
+    return homogeneous(v_ox=0.3 + w * y_o - slip, v_oy=-w * x_o, omega=w,
+                       v_r=0.3 + w * 0.2, v_l=0.3 - w * 0.2)
 
-    The virtual centre (x_o', y_o') jumps through infinity; the sphere point does not.
-    """
+
+def test_track_keeps_the_representative_through_a_ccw_to_cw_switch() -> None:
+    """No slip: h = w (x_o', y_o', 1) passes through zero and P_s = h/|h| jumps to the antipode when
+    w changes sign; the tracked representative stays put and so does (beta, gamma)."""
     track = SphereTrack()
-    points, lonlat = [], []
-    for w in np.linspace(0.5, -0.5, 1001):
-        x_o, y_o, slip = 0.05, 0.02, 0.003  # slip: longitudinal, so h never vanishes
-        h = homogeneous(v_ox=0.3 + w * y_o - slip, v_oy=-w * x_o, omega=w, v_r=0.3 + w * 0.2, v_l=0.3 - w * 0.2)
-        lonlat.append(track.update(h))
-        points.append(track.point)
-    steps = np.linalg.norm(np.diff(np.array(points), axis=0), axis=1)
-    assert steps.max() < 0.02  # no antipodal flip: 1000 small steps
-    assert np.abs(np.diff(np.array(lonlat), axis=0)).max() < 0.05
-    # Far from w = 0 the centre is recovered on both sides of the switch.
-    for i in (0, 1000):
-        beta, gamma = lonlat[i]
-        w = 0.5 if i == 0 else -0.5
-        x, y = reconstruct(beta, gamma)
+    rates = [w for w in np.linspace(0.5, -0.5, 1000)]  # even count: w = 0 itself is not sampled
+    raw = np.array([project(_switching_motion(w, 0.0)) for w in rates])
+    lonlat = np.array([track.update(_switching_motion(w, 0.0)) for w in rates])
+    assert np.linalg.norm(np.diff(raw, axis=0), axis=1).max() == pytest.approx(2.0)
+    assert np.ptp(lonlat, axis=0).max() < 1e-12
+    assert reconstruct(*lonlat[-1]) == pytest.approx((0.05, 0.02))
+
+
+def test_track_is_continuous_through_the_equator() -> None:
+    """With a constant slip h never vanishes: P_s crosses the equator (the centre passes through
+    infinity) in small steps, and the centre is recovered on both sides of the switch."""
+    track = SphereTrack()
+    n, slip = 20001, 0.003
+    lonlat = np.array([track.update(_switching_motion(w, slip)) for w in np.linspace(0.5, -0.5, n)])
+    assert np.abs(np.diff(lonlat, axis=0)).max() < 0.02
+    assert np.ptp(lonlat[:, 0]) > 2.0  # the longitude really swept round
+    for i, w in ((0, 0.5), (n - 1, -0.5)):
+        x, y = reconstruct(*lonlat[i])
         assert x == pytest.approx(0.05, abs=1e-9)
-        assert y == pytest.approx(0.02 - 0.003 / w, abs=1e-9)
+        assert y == pytest.approx(0.02 - slip / w, abs=1e-9)
 
 
 def test_longitude_is_unwrapped_over_whole_turns() -> None:

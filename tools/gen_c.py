@@ -41,8 +41,9 @@ def stale_files() -> list[str]:
     """The generated files in firmware_protocol/c that differ from a fresh generation."""
     with tempfile.TemporaryDirectory() as tmp:
         generate(Path(tmp))
-        return [name for name in GENERATED
-                if not (C_DIR / name).is_file() or (C_DIR / name).read_text() != (Path(tmp) / name).read_text()]
+        fresh = {name: (Path(tmp) / name).read_text() for name in GENERATED}
+    current = {name: (C_DIR / name).read_text() if (C_DIR / name).is_file() else None for name in GENERATED}
+    return [name for name in GENERATED if current[name] != fresh[name]]
 
 
 def main() -> int:

@@ -113,8 +113,10 @@ class VirtualRobotController:
                  x_o_bound: float | None = None, max_belt_accel: float | None = None,
                  end_tolerance: float = DEFAULT_END_TOLERANCE, dt_alpha: float = DEFAULT_DT_ALPHA) -> None:
         bound = 0.5 * vehicle.track_length if x_o_bound is None else x_o_bound
-        for name, value in (("x_o_bound", bound), ("end_tolerance", end_tolerance), ("dt_alpha", dt_alpha),
-                            ("max_belt_accel", 1.0 if max_belt_accel is None else max_belt_accel)):
+        checked = {"x_o_bound": bound, "end_tolerance": end_tolerance, "dt_alpha": dt_alpha}
+        if max_belt_accel is not None:
+            checked["max_belt_accel"] = max_belt_accel
+        for name, value in checked.items():
             if not math.isfinite(value) or value <= 0.0:
                 raise VtrackError(f"controller parameter {name} must be finite and > 0, got {value!r}")
         self.gains = gains

@@ -8,6 +8,7 @@ continuous (not wrapped) and omega = kappa * v, so the samples satisfy paper Eqs
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -22,6 +23,9 @@ DEFAULT_V_MIN = 0.02
 """Speed at the first and last sample (m/s): small, but > 0 as the paper's V_od > 0 requires."""
 DEFAULT_ACCEL = 0.5
 """Acceleration of the start and end ramps and of slowing for corners (m/s^2), a quarter of the belts'."""
+DEFAULT_TRANSITION = 0.1
+"""Clothoid length (m) between a waypoint path's legs and arcs: 0.25 s at 0.4 m/s."""
+_LIMIT_MARGIN = 0.995  # corner speeds stay this fraction inside the limits, clear of rounding
 _GRID_STEP = 0.002  # arc-length step of the dense geometry (m): interpolation error ~ kappa ds^2 / 8
 
 
@@ -69,7 +73,7 @@ def figure_eight(size: float, speed: float, dt: float = 0.01, *, start: Pose2D =
     d = 1.0 + sin2
     x, y = a * np.cos(u) / d, a * np.sin(u) * np.cos(u) / d
     dx, dy = -a * np.sin(u) * (3.0 - sin2) / d**2, a * (1.0 - 3.0 * sin2) / d**2
-    s = np.concatenate(([0.0], np.cumsum(0.5 * np.diff(u) * (a / np.sqrt(d[1:]) + a / np.sqrt(d[:-1])))))
+    s = _integral(a / np.sqrt(d), u)  # |dr/du| = a / sqrt(D)
     heading = np.unwrap(np.arctan2(dy, dx))
     turn = -heading[0]
     c, si = math.cos(turn), math.sin(turn)
@@ -93,24 +97,27 @@ def s_curve(length: float, amplitude: float, speed: float, dt: float = 0.01, *, 
     dy = amplitude / length * (1.0 - np.cos(phase))
     ddy = amplitude / length * (2.0 * math.pi / length) * np.sin(phase)
     speed_x = np.hypot(1.0, dy)
-    s = np.concatenate(([0.0], np.cumsum(0.5 * (speed_x[1:] + speed_x[:-1]) * np.diff(X))))
+    s = _integral(speed_x, X)
     return _timed(s, X, y, np.arctan(dy), ddy / speed_x**3, speed, dt=dt, start=start, v_min=v_min,
                   accel=accel, limits=limits)
 
 
 def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: TrajectoryLimits,
                       dt: float = 0.01, *, start: Pose2D = ORIGIN, v_min: float = DEFAULT_V_MIN,
-                      accel: float = DEFAULT_ACCEL, min_radius: float = 0.0) -> Trajectory:
+                      accel: float = DEFAULT_ACCEL, min_radius: float = 0.0,
+                      transition: float = DEFAULT_TRANSITION) -> Trajectory:
     """A smooth timed path through `points` (expressed in the frame `start`), beginning at the first.
 
-    Corners are rounded by circular arcs tangent to both legs. The arc radius is the one at which
-    `speed` keeps within the lateral-acceleration and yaw-rate limits, shrunk where the legs are too
-    short (each corner may use half of a shared leg); the speed then drops in that corner to what its
-    radius allows, with acceleration-limited ramps. No arc is tighter than `min_radius` (set it above
-    the bound on x_o' so the altered heading of paper Eq. 11 exists: |x_o'| < radius).
+    Corners are rounded by circular arcs entered and left through clothoids (curvature linear in
+    arc length over `transition` m, so yaw rate and belt speeds change smoothly). The arc radius is
+    the one at which `speed` keeps within the lateral-acceleration and yaw-rate limits, shrunk where
+    the legs are too short (each corner may use half of a shared leg); the speed then drops in that
+    corner to what its curvature allows, with acceleration-limited ramps. No arc is tighter than
+    `min_radius` (set it above the bound on x_o' so the altered heading of paper Eq. 11 exists:
+    |x_o'| < radius). The legs between corners lie exactly on the lines between the waypoints.
     """
     pts = _waypoints(points)
-    _positive(speed=speed)
+    _positive(speed=speed, transition=transition)
     if not math.isfinite(min_radius) or min_radius < 0.0:
         raise TrajectoryError(f"min_radius must be finite and >= 0, got {min_radius!r}")
     legs = np.diff(pts, axis=0)
@@ -118,42 +125,93 @@ def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: T
     headings = np.arctan2(legs[:, 1], legs[:, 0])
     wanted = max(min_radius, speed**2 / limits.max_lateral_accel, speed / limits.max_yaw_rate)
     n_legs = len(legs)
-    turns = [0.0] * (n_legs + 1)
-    tangents = [0.0] * (n_legs + 1)  # distance from waypoint k to where its arc meets the legs
-    radii = [0.0] * (n_legs + 1)
+    tangents = [0.0] * (n_legs + 1)  # distance from waypoint k to where its corner meets the legs
+    corners = [(0.0, 1.0, 1.0, 0.0)] * (n_legs + 1)  # (length, arc, ramp, curvature) of the corner at k
     for k in range(1, n_legs):
         turn = math.remainder(headings[k] - headings[k - 1], 2.0 * math.pi)
-        if abs(turn) < 1e-9:
-            continue
-        if abs(turn) > math.pi - 1e-3:
-            raise TrajectoryError(f"waypoint {k} turns back by {math.degrees(abs(turn)):.1f} deg: "
-                                  f"a trajectory with V > 0 cannot reverse there")
-        half_tan = math.tan(0.5 * abs(turn))
-        room = min(lengths[k - 1] * (1.0 if k == 1 else 0.5), lengths[k] * (1.0 if k == n_legs - 1 else 0.5))
-        radius = min(wanted, room / half_tan)
-        smallest = max(min_radius, 1e-3)
-        if radius < smallest:
-            raise TrajectoryError(
-                f"waypoint {k}: the legs around it are too short to round its "
-                f"{math.degrees(abs(turn)):.0f} deg turn with a radius of at least {smallest:.3g} m"
-            )
-        turns[k], tangents[k], radii[k] = turn, radius * half_tan, radius
-    pieces = []
-    heading_offset = float(headings[0])
+        if abs(turn) >= 1e-9:
+            # A corner may use half of a leg it shares with another corner, all of an end leg.
+            room = min(lengths[k - 1] * (1.0 if k == 1 else 0.5),
+                       lengths[k] * (1.0 if k == n_legs - 1 else 0.5))
+            tangents[k], corners[k] = _fit_corner(k, turn, room, wanted, max(min_radius, 1e-3), transition)
+    pieces = []  # (length, arc, ramp, curvature): the legs' straight parts (curvature 0) and the corners
     for k in range(n_legs):
-        direction = legs[k] / lengths[k]
-        a = pts[k] + direction * tangents[k]
-        b = pts[k + 1] - direction * tangents[k + 1]
-        pieces.append(_segment(a, b, heading_offset))
-        if turns[k + 1]:
-            pieces.append(_arc(b, heading_offset, turns[k + 1], radii[k + 1]))
-            heading_offset += turns[k + 1]
-    s, x, y, theta, kappa = _join(pieces)
-    with np.errstate(divide="ignore"):
-        curvature = np.abs(kappa)
+        pieces.append((max(0.0, lengths[k] - tangents[k] - tangents[k + 1]), 1.0, 1.0, 0.0))
+        pieces.append(corners[k + 1])
+    length, arc, ramp, peak = (np.array(column) for column in zip(*pieces, strict=True))
+    ends = np.cumsum(length)
+    starts = ends - length
+    # Grid points on every curvature kink (piece and clothoid ends) make the heading integral exact,
+    # and each corner is then sampled exactly as `_corner` sampled it to find its tangent length.
+    kinks = (ends, starts + np.minimum(ramp, length), starts + np.minimum(arc, length))
+    s = _grid_through(np.concatenate(kinks))
+    piece = np.minimum(np.searchsorted(ends, s), len(pieces) - 1)
+    kappa = _corner_curvature(s - starts[piece], arc[piece], ramp[piece], peak[piece])
+    theta = headings[0] + _integral(kappa, s)
+    dx, dy = _displacements(theta, s)
+    x, y = pts[0][0] + dx, pts[0][1] + dy
+    with np.errstate(divide="ignore"):  # straight pieces: no cap
+        curvature = np.abs(kappa) / _LIMIT_MARGIN
         cap = np.minimum(np.sqrt(limits.max_lateral_accel / curvature), limits.max_yaw_rate / curvature)
     return _timed(s, x, y, theta, kappa, np.minimum(speed, cap), dt=dt, start=start, v_min=v_min,
                   accel=accel, limits=limits)
+
+
+def _fit_corner(k: int, turn: float, room: float, wanted: float, smallest: float,
+                transition: float) -> tuple[float, tuple[float, float, float, float]]:
+    """Tangent length and (length, arc, ramp, curvature) of the corner at waypoint k: the `wanted`
+    radius, shrunk until the corner with its clothoids fits in `room` m of each leg."""
+    if abs(turn) > math.pi - 1e-3:
+        raise TrajectoryError(f"waypoint {k} turns back by {math.degrees(abs(turn)):.1f} deg: "
+                              f"a trajectory with V > 0 cannot reverse there")
+    radius = min(wanted, room / math.tan(0.5 * abs(turn)))
+    for _ in range(50):
+        tangent, length, arc, ramp = _corner(radius, abs(turn), transition)
+        if tangent <= room or radius < smallest:
+            break
+        radius *= room / tangent
+    if radius < smallest or tangent > room * (1.0 + 1e-9):
+        raise TrajectoryError(
+            f"waypoint {k}: the legs around it are too short to round its "
+            f"{math.degrees(abs(turn)):.0f} deg turn with a radius of at least {smallest:.3g} m"
+        )
+    return tangent, (length, arc, ramp, math.copysign(1.0 / radius, turn))
+
+
+def _corner_curvature(sigma: np.ndarray, arc: np.ndarray | float, ramp: np.ndarray | float,
+                      peak: np.ndarray | float) -> np.ndarray:
+    """Curvature at sigma along a corner: an arc of length `arc` and curvature `peak` averaged over
+    `ramp` m, i.e. clothoid (ramp), arc (arc - ramp), clothoid (ramp); the turn stays peak * arc."""
+    overlap = np.maximum(np.minimum(sigma, arc) - np.maximum(sigma - ramp, 0.0), 0.0)
+    return peak * overlap / ramp
+
+
+def _corner(radius: float, turn: float, transition: float) -> tuple[float, float, float, float]:
+    """(tangent length, length, arc, ramp) of a corner turning by `turn` rad on `radius` with clothoids.
+
+    The corner is symmetric, so its chord lies along the bisector of the legs and it meets both at
+    tangent = chord / (2 cos(turn / 2)) from the waypoint (radius tan(turn / 2) without clothoids).
+    """
+    arc = radius * turn
+    ramp = min(transition, arc)
+    sigma = _grid_through(np.array([ramp, arc, arc + ramp]))
+    theta = _integral(_corner_curvature(sigma, arc, ramp, 1.0 / radius), sigma)
+    dx, dy = _displacements(theta, sigma)
+    chord = math.hypot(dx[-1], dy[-1])
+    return chord / (2.0 * math.cos(0.5 * turn)), arc + ramp, arc, ramp
+
+
+def _displacements(theta: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions along a path of heading theta(s) from its start, each step taken as a circular arc
+    (chord ds sinc(dtheta / 2) along the mean heading): exact on arcs and straights."""
+    step = np.diff(s) * np.sinc(np.diff(theta) / (2.0 * np.pi))  # numpy's sinc(x) = sin(pi x) / (pi x)
+    mean = 0.5 * (theta[1:] + theta[:-1])
+    return (np.concatenate(([0.0], np.cumsum(step * np.cos(mean)))),
+            np.concatenate(([0.0], np.cumsum(step * np.sin(mean)))))
+
+
+def _integral(rate: np.ndarray, s: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(s))))
 
 
 def _waypoints(points: Sequence[Sequence[float]]) -> np.ndarray:
@@ -175,33 +233,11 @@ def _waypoints(points: Sequence[Sequence[float]]) -> np.ndarray:
     return pts
 
 
-def _segment(a: np.ndarray, b: np.ndarray, heading: float) -> tuple[np.ndarray, ...]:
-    length = float(np.hypot(*(b - a)))
-    s = _grid(length) if length > _GRID_STEP else np.array([0.0, length])
-    f = s / length if length > 0.0 else np.zeros_like(s)
-    return s, a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), np.full_like(s, heading), np.zeros_like(s)
-
-
-def _arc(a: np.ndarray, heading: float, turn: float, radius: float) -> tuple[np.ndarray, ...]:
-    sign = math.copysign(1.0, turn)
-    s = _grid(radius * abs(turn))
-    theta = heading + sign * s / radius
-    cx, cy = a[0] - sign * radius * math.sin(heading), a[1] + sign * radius * math.cos(heading)
-    x = cx + sign * radius * np.sin(theta)
-    y = cy - sign * radius * np.cos(theta)
-    return s, x, y, theta, np.full_like(s, sign / radius)
-
-
-def _join(pieces: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
-    """Concatenate pieces end to end, dropping each piece's first point (the previous one's last)."""
-    columns: list[list[np.ndarray]] = [[p] for p in pieces[0]]
-    offset = float(pieces[0][0][-1])
-    for s, *rest in pieces[1:]:
-        columns[0].append(offset + s[1:])
-        for column, values in zip(columns[1:], rest, strict=True):
-            column.append(values[1:])
-        offset += float(s[-1])
-    return tuple(np.concatenate(column) for column in columns)
+def _grid_through(points: np.ndarray) -> np.ndarray:
+    """A grid from 0 to max(points) with spacing <= _GRID_STEP that contains every point."""
+    knots = np.unique(np.concatenate(([0.0], points)))
+    pieces = [np.linspace(a, b, 2 + int((b - a) / _GRID_STEP))[:-1] for a, b in itertools.pairwise(knots)]
+    return np.concatenate((*pieces, knots[-1:]))
 
 
 def _grid(length: float) -> np.ndarray:

@@ -109,7 +109,7 @@ def _number(value: Any, where: str) -> float:
     try:
         number = float(value)
     except OverflowError:
-        raise TrajectoryError(f"{where} = {value} is too large to be a number") from None
+        raise TrajectoryError(f"{where} is too large to be a number") from None
     if not math.isfinite(number):
         raise TrajectoryError(f"{where} = {number!r} is not finite")
     return number

@@ -114,7 +114,10 @@ class SphereArPredictor:
 
     @property
     def sphere(self) -> tuple[float, float]:
-        """The latest measured (beta, gamma) on the sphere, rad (beta unwrapped), for logging."""
+        """The latest measured (beta, gamma) on the sphere, rad (beta unwrapped), for logging;
+        the initial robot's before any informative motion."""
+        if self._track.point is None:
+            return self._initial_sphere
         return self._track.beta, self._track.gamma
 
     def reset(self) -> None:
@@ -127,7 +130,8 @@ class SphereArPredictor:
         init = self._initial
         # Start the (beta, gamma, phi) series at the initial robot so a prediction before the first
         # informative sample reconstructs it.
-        self._beta_hat, self._gamma_hat = to_lonlat(_unit((init.x, init.y, 1.0)))
+        self._initial_sphere = to_lonlat(_unit((init.x, init.y, 1.0)))
+        self._beta_hat, self._gamma_hat = self._initial_sphere
         self._phi_hat = math.atan2(1.0, init.tread)
         self._phi_last: float | None = None
         self._sphere_fed = False
@@ -140,8 +144,10 @@ class SphereArPredictor:
         with contextlib.suppress(UnobservableError):  # hold the last measurement when not turning
             self._measured = virtual_robot(v_ox, v_oy, omega, v_r, v_l, omega_min=cfg.omega_min)
         k = cfg.horizon_steps
+        fed = False
         if math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) >= cfg.min_information:
             self._feed_sphere(h, k)
+            fed = True
         elif self._sphere_fed:
             self._sphere_fed = False  # a pause: the next informative sample starts a new segment
             self._beta.restart()
@@ -149,12 +155,14 @@ class SphereArPredictor:
         if abs(omega) >= cfg.omega_min:
             phi = self._feed_tread(tread_angle(v_r, v_l, omega))
             self._phi_hat = self._phi.predict(k) if k else phi
+            fed = True
         elif self._phi_last is not None:
             self._phi_last = None
             self._phi.restart()
-        gamma = max(-math.pi / 2, min(math.pi / 2, self._gamma_hat))
-        x, y = reconstruct(self._beta_hat, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
-        self._predicted = VirtualRobot(x, y, tread_from_angle(self._phi_hat, cfg.tread_bounds))
+        if fed:
+            gamma = max(-math.pi / 2, min(math.pi / 2, self._gamma_hat))
+            x, y = reconstruct(self._beta_hat, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
+            self._predicted = VirtualRobot(x, y, tread_from_angle(self._phi_hat, cfg.tread_bounds))
         return self._predicted
 
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:

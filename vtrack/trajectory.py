@@ -125,11 +125,13 @@ class Trajectory:
 
     @property
     def start(self) -> TrajectoryPoint:
-        return self._point(0)
+        """The first sample, as `sample(0)` gives it (heading wrapped)."""
+        return self.sample(0.0)
 
     @property
     def end(self) -> TrajectoryPoint:
-        return self._point(len(self) - 1)
+        """The last sample, as `sample(duration)` gives it (heading wrapped)."""
+        return self.sample(self.duration)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The columns t, x, y, theta, v, omega as read-only numpy arrays."""
@@ -182,9 +184,6 @@ class Trajectory:
         arrays["theta"] = a["theta"] + pose.theta
         return Trajectory(arrays, self._limits)
 
-    def _point(self, i: int) -> TrajectoryPoint:
-        return TrajectoryPoint(*(column[i] for column in self._lists))
-
 
 def check_feasible(trajectory: Trajectory, x_o_bound: float) -> None:
     """Refuse a trajectory whose altered heading (paper Eq. 11) may have no solution.
@@ -199,9 +198,10 @@ def check_feasible(trajectory: Trajectory, x_o_bound: float) -> None:
     if bad.size:
         i = int(bad[0])
         raise InfeasibleError(
-            f"trajectory sample {i} (t = {a['t'][i]:.3f} s): omega = {a['omega'][i]:.4g} rad/s at "
-            f"v = {a['v'][i]:.4g} m/s turns tighter than radius {x_o_bound:.4g} m, so the altered heading "
-            f"(paper Eq. 11) has no solution for |x_o'| up to {x_o_bound:.4g} m; slow down or widen the turn"
+            f"trajectory sample {i} (t = {a['t'][i]:.3f} s): v = {a['v'][i]:.4g} m/s at omega = "
+            f"{a['omega'][i]:.4g} rad/s turns on a radius of {a['v'][i] / abs(a['omega'][i]):.4g} m, "
+            f"not wider than the bound {x_o_bound:.4g} m on |x_o'|, so the altered heading "
+            f"(paper Eq. 11) may have no solution; slow down or widen the turn"
         )
 
 
@@ -249,7 +249,8 @@ def _validate(a: dict[str, np.ndarray], limits: TrajectoryLimits | None) -> None
         raise _refuse("t", 0, float(t[0]), "must be 0: trajectory time starts at 0")
     i = _first(np.diff(t) <= 0.0)
     if i is not None:
-        raise _refuse("t", i + 1, float(t[i + 1]), f"must be greater than the previous sample's {t[i]!r} s")
+        raise _refuse("t", i + 1, float(t[i + 1]),
+                      f"must be greater than the previous sample's {float(t[i])!r} s")
     i = _first(v <= 0.0)
     if i is not None:
         raise _refuse("v", i, float(v[i]), "must be > 0 (paper assumption V_od > 0)")
@@ -296,8 +297,8 @@ def _check_consistency(a: dict[str, np.ndarray], tol: float) -> None:
         i = _first(drift > tol)
         if i is not None:
             raise TrajectoryError(
-                f"trajectory sample {i}: {name} = {a[name][i]!r} {unit} is inconsistent with the speeds: "
-                f"{equation} gives {integrated[i]:.6g} {unit}, {drift[i]:.3g} {unit} away "
+                f"trajectory sample {i}: {name} = {float(a[name][i])!r} {unit} is inconsistent with the "
+                f"speeds: {equation} gives {integrated[i]:.6g} {unit}, {drift[i]:.3g} {unit} away "
                 f"(tolerance {tol} {unit})"
             )
 

@@ -182,7 +182,7 @@ struct crawler_motor_command_t {
     int16_t right_speed;
 
     /**
-     * 0 COAST: motors off; 1 DRIVE: follow the setpoints; 2 BRAKE: active stop.
+     * What the drives do: COAST motors off, DRIVE follow the setpoints, BRAKE active stop.
      *
      * Range: 0..2 (0..2 -)
      * Scale: 1

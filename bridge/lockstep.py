@@ -1,0 +1,242 @@
+"""The simulator and the real control loop in lockstep, in one process, through a python-can virtual bus.
+
+Each control period: the simulator runs to the cycle time and its frames cross the virtual bus (with
+`preserve_timestamps`, so a frame keeps its simulation time and receipt time = simulation time); the
+loop reads, updates and writes at that time; its frames cross back to the simulated firmware. No wall
+clock anywhere: a run is deterministic under the simulator's seed. The "oracle" strategy is handed the
+true virtual robot (paper Eq. 6 applied to the simulator's true motion) every cycle.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from bridge.config import BridgeConfig, default_config
+from bridge.loop import ControlLoop
+from bridge.recorder import Recorder
+from bridge.records import CycleRecord, Event
+from firmware_protocol.messages import BridgeState
+from sim.simulator import SimConfig, Simulator
+from vtrack.errors import VtrackError
+from vtrack.kinematics import UnobservableError, VirtualRobot, virtual_robot
+from vtrack.metrics import RunMetrics, desired_at, run_metrics
+from vtrack.strategies import make_strategy
+
+log = logging.getLogger(__name__)
+
+_END_STATES = (BridgeState.FINISHED, BridgeState.STOPPED, BridgeState.FAULT)
+
+
+@dataclass(frozen=True)
+class LockstepResult:
+    """One lockstep run: per-cycle arrays (control rate), what happened, and the tracking metrics.
+
+    The errors are those of the simulator's TRUE vehicle centre against the desired trajectory at the
+    same time, over the cycles while tracking (from acceptance to FINISHED, or to the end of the run).
+    """
+
+    t: np.ndarray  # cycle times (s)
+    truth: dict[str, np.ndarray]  # true x, y, theta of the vehicle centre per cycle
+    desired: dict[str, np.ndarray]  # desired x, y, theta at the tracked cycles (empty when none)
+    tracked: np.ndarray  # bool per cycle: a trajectory was being tracked
+    records: list[CycleRecord]
+    states: list[tuple[float, str]]  # (time, state) at every change, starting with the initial state
+    faults: list[str]  # FAULT event texts
+    events: list[Event]
+    final_state: str
+    completed: bool  # reached FINISHED
+    metrics: RunMetrics | None  # None when nothing was tracked
+    sim_time_s: float
+    wall_time_s: float
+    upload_replies: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def rms_m(self) -> float:
+        return float("inf") if self.metrics is None else self.metrics.rms_m
+
+    @property
+    def max_m(self) -> float:
+        return float("inf") if self.metrics is None else self.metrics.max_m
+
+    @property
+    def heading_rms_rad(self) -> float:
+        return float("inf") if self.metrics is None else self.metrics.heading_rms_rad
+
+    @property
+    def speed_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+class Lockstep:
+    """A Simulator and a ControlLoop joined by a private virtual bus pair; `upload()` then `run()`."""
+
+    def __init__(
+        self,
+        sim_config: SimConfig,
+        bridge_config: BridgeConfig | None = None,
+        strategy_name: str | None = None,
+        *,
+        fixed_robot: VirtualRobot | None = None,
+        recorder: Recorder | None = None,
+    ) -> None:
+        self.config = bridge_config or default_config()
+        self.sim = Simulator(sim_config)
+        name = strategy_name or self.config.strategy
+        robot = fixed_robot or VirtualRobot(*self.config.fixed_robot)
+        strategy = make_strategy(name, self.config.vehicle, fixed_robot=robot if name == "fixed" else None)
+        self.loop = ControlLoop(self.config, strategy=strategy)
+        self._oracle = getattr(strategy.source, "set_truth", None)
+        self.recorder = recorder
+        self.period = self.config.period_s
+        self.t = 0.0
+        self._k = 0
+        channel = f"vtrack-lockstep-{uuid.uuid4().hex}"
+        self._sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self._loop_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self._records: list[CycleRecord] = []
+        self._truth: list[tuple[float, float, float]] = []
+        self._tracked: list[bool] = []
+        self._events: list[Event] = []
+        self._states: list[tuple[float, str]] = [(0.0, self.loop.state.name)]
+        self._replies: list[dict[str, Any]] = []
+
+    def upload(self, payload: bytes | str | dict[str, Any]) -> dict[str, Any]:
+        """Upload a trajectory at the current time (the reply; see ControlLoop.upload)."""
+        reply = self.loop.upload(payload, self.t)
+        self._replies.append(reply)
+        self._collect()
+        return reply
+
+    def command(self, payload: bytes | str | dict[str, Any]) -> dict[str, Any]:
+        """A stop/estop/reset command at the current time."""
+        reply = self.loop.command(payload, self.t)
+        self._collect()
+        return reply
+
+    def step(self) -> None:
+        """One control period: simulate to the next cycle time, read, update, write, deliver."""
+        self._k += 1
+        self.t = now = self._k * self.period
+        for frame in self.sim.run_until(now):
+            self._sim_bus.send(frame)
+        received = []
+        while (msg := self._loop_bus.recv(0.0)) is not None:
+            received.append((msg.timestamp, msg))
+        if self._oracle is not None:
+            self._feed_oracle()
+        loop = self.loop
+        loop.read(received)
+        loop.update(now)
+        for frame in loop.write(now):
+            self._loop_bus.send(frame)
+        while (msg := self._sim_bus.recv(0.0)) is not None:
+            self.sim.receive(msg)
+        record = loop.last_cycle
+        assert record is not None
+        truth = self.sim.truth()
+        self._records.append(record)
+        self._truth.append((truth.x, truth.y, truth.theta))
+        self._tracked.append(record.desired is not None)
+        if self.recorder is not None:
+            self.recorder.record(record)
+        self._collect()
+
+    def _feed_oracle(self) -> None:
+        m = self.sim.true_motion()
+        try:
+            robot = virtual_robot(m.v_ox, m.v_oy, m.omega, m.v_r, m.v_l)
+        except UnobservableError:
+            return  # not turning: the oracle keeps its last truth
+        if robot.tread > 0.0:
+            assert self._oracle is not None
+            self._oracle(robot)
+
+    def _collect(self) -> None:
+        events, paths = self.loop.drain_events()
+        for event in events:
+            self._events.append(event)
+            if event.kind in ("state", "fault"):
+                self._states.append((event.t, self.loop.state.name))
+        if self.recorder is not None:
+            for event in events:
+                self.recorder.event(event)
+            for path in paths:
+                self.recorder.desired_path(path)
+
+    def run(self, max_time: float, progress: Callable[[float, float], None] | None = None,
+            *, settle_s: float = 0.0) -> LockstepResult:
+        """Step until FINISHED, STOPPED or FAULT (plus `settle_s`), or until `max_time` (s of sim time).
+
+        `progress(t, fraction)` is called about ten times per simulated second.
+        """
+        started = time.perf_counter()
+        t_begin = self.t
+        end_at: float | None = None
+        every = max(1, round(0.1 / self.period))
+        while self.t < max_time - 1e-9:
+            self.step()
+            if progress is not None and self._k % every == 0:
+                progress(self.t, self.loop.progress)
+            if end_at is None and self.loop.trajectory is not None and self.loop.state in _END_STATES:
+                end_at = self.t + settle_s
+            if end_at is not None and self.t >= end_at - 1e-9:
+                break
+        return self._result(time.perf_counter() - started, self.t - t_begin)
+
+    def close(self) -> None:
+        """Release the virtual buses."""
+        self._sim_bus.shutdown()
+        self._loop_bus.shutdown()
+
+    def __enter__(self) -> Lockstep:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _result(self, wall: float, sim_time: float) -> LockstepResult:
+        records = self._records
+        t = np.fromiter((r.t for r in records), float, len(records))
+        truth = np.asarray(self._truth, dtype=float).reshape(-1, 3)
+        metrics = None
+        desired: dict[str, np.ndarray] = {}
+        trajectory = self.loop.trajectory
+        start = self.loop.trajectory_start
+        tracked = np.asarray(self._tracked, dtype=bool) & (t >= start - 1e-9)
+        if trajectory is not None and tracked.any():
+            desired = desired_at(trajectory.arrays(), t[tracked] - start)
+            try:
+                metrics = run_metrics(
+                    t[tracked], truth[tracked, 0], truth[tracked, 1], truth[tracked, 2], desired,
+                    cmd_left=[r.cmd_left for r, k in zip(records, tracked, strict=True) if k],
+                    cmd_right=[r.cmd_right for r, k in zip(records, tracked, strict=True) if k],
+                    saturated=[r.saturated for r, k in zip(records, tracked, strict=True) if k],
+                )
+            except VtrackError as exc:
+                log.warning("no metrics for this run: %s", exc)
+        state = self.loop.state
+        return LockstepResult(
+            t=t,
+            truth={"x": truth[:, 0], "y": truth[:, 1], "theta": truth[:, 2]},
+            desired=desired,
+            tracked=tracked,
+            records=list(records),
+            states=list(self._states),
+            faults=[e.text for e in self._events if e.kind == "fault"],
+            events=list(self._events),
+            final_state=state.name,
+            completed=any(s == BridgeState.FINISHED.name for _, s in self._states),
+            metrics=metrics,
+            sim_time_s=sim_time,
+            wall_time_s=wall,
+            upload_replies=list(self._replies),
+        )

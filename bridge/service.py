@@ -1,0 +1,193 @@
+"""`vtrack-bridge` wired together: CAN I/O, the control loop on its scheduler, zenoh, rerun, sd_notify.
+
+Threads: the main thread runs the loop on absolute deadlines and owns the ControlLoop; python-can's
+Notifier, the CAN supervisor, zenoh's session and query worker, the recorder and the CAN log each have
+their own, and reach the loop only through queues. A trajectory upload is parsed and validated in the
+zenoh worker (it can be 10 MB) and only its acceptance runs in the loop thread, between two cycles.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+import zenoh
+
+from bridge.can_io import CanIO, CanLog
+from bridge.config import BridgeConfig
+from bridge.loop import ControlLoop, PreparedUpload
+from bridge.recorder import Recorder, recording_path
+from bridge.scheduler import Scheduler
+from bridge.sdnotify import Notifier, watchdog_interval_s
+from bridge.zenoh_api import ZenohApi, default_config
+
+log = logging.getLogger(__name__)
+
+BRAKE_ON_EXIT_S = 0.3  # brake commands sent after SIGTERM before exiting (the firmware then times out)
+SWITCH_INTERVAL_S = 0.0005  # GIL hand-over: the loop thread waits at most this for another thread
+
+Request = tuple[str, PreparedUpload | bytes]
+
+
+class Service:
+    """The vehicle service; `run()` blocks until `request_stop()` (SIGTERM), then brakes and returns 0."""
+
+    def __init__(
+        self,
+        config: BridgeConfig,
+        *,
+        zenoh_config: Callable[[], zenoh.Config] = default_config,
+        log_dir: str | Path | None = None,
+        can_log: str | Path | None = None,
+        bus_factory: Callable[[], can.BusABC] | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
+        self.config = config
+        self._t0 = time.monotonic()
+        self.clock: Callable[[], float] = lambda: time.monotonic() - self._t0
+        self.loop = ControlLoop(config)
+        self._can_log = CanLog(can_log) if can_log else None
+        self.can = CanIO(config.can, clock=self.clock, bus_factory=bus_factory, can_log=self._can_log)
+        self.api = ZenohApi(config.vehicle_id, self._handle, config_factory=zenoh_config,
+                            retry_s=config.zenoh.retry_s)
+        self._log_dir = Path(log_dir) if log_dir else (Path(config.log.dir) if config.log.dir else None)
+        self.recorder: Recorder | None = None
+        self.notifier = notifier or Notifier()
+        self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[dict[str, Any]]]] = (
+            queue.SimpleQueue())
+        self._stop = threading.Event()
+        self.scheduler = Scheduler(config.period_s, clock=self.clock)
+
+    def request_stop(self) -> None:
+        """Ask the loop to brake and exit (safe from a signal handler)."""
+        self._stop.set()
+
+    # -- zenoh worker side -----------------------------------------------------------------------
+
+    def _handle(self, kind: str, payload: bytes) -> dict[str, Any]:
+        """Runs in the zenoh worker thread: validate off the loop, then wait for the loop's verdict."""
+        request: Request
+        if kind == "trajectory":
+            request = ("upload", self.loop.prepare_upload(payload))
+        else:
+            request = ("command", payload)
+        future: concurrent.futures.Future[dict[str, Any]] = concurrent.futures.Future()
+        self._requests.put((request, future))
+        try:
+            return future.result(timeout=self.config.zenoh.reply_timeout_s)
+        except concurrent.futures.TimeoutError:
+            future.cancel()
+            return {"accepted": False, "error": "the control loop did not answer in time; nothing was changed"}
+
+    def _serve_requests(self, now: float) -> None:
+        while True:
+            try:
+                (kind, body), future = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if not future.set_running_or_notify_cancel():
+                continue  # the caller gave up waiting: it was told nothing changed
+            if kind == "upload":
+                assert isinstance(body, PreparedUpload)
+                future.set_result(self.loop.accept_upload(body, now))
+            else:
+                assert isinstance(body, bytes)
+                future.set_result(self.loop.command(body, now))
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the bus (CanOpenError if impossible), the recording, and zenoh (in the background)."""
+        self.can.start()
+        log.info("CAN bus open: %s", self.can.channel_info)
+        if self._log_dir is not None:
+            self._log_dir.mkdir(parents=True, exist_ok=True)
+            path = recording_path(self._log_dir, self.config.vehicle_id)
+            self.recorder = Recorder(path, vehicle_id=self.config.vehicle_id, strategy=self.loop.strategy.name,
+                                     batch_s=self.config.log.batch_s)
+            log.info("recording to %s", path)
+        zenoh_up = self.api.start(wait_s=2.0)
+        self.notifier.ready(self._status_line(zenoh_up))
+
+    def _status_line(self, zenoh_up: bool | None = None) -> str:
+        up = self.api.connected if zenoh_up is None else zenoh_up
+        text = f"{self.loop.state.name}: {self.loop.reason}"
+        return text if up else f"{text} (zenoh unreachable: {self.api.last_error})"
+
+    def run(self) -> int:
+        """Cycle until stopped; then brake for BRAKE_ON_EXIT_S, flush and close. Returns the exit code."""
+        previous_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        try:
+            self._cycle_until_stopped()
+            self.notifier.stopping(f"stopping: braking ({self.loop.state.name})")
+            log.info("stopping: braking the crawler")
+            self.loop.command(b'{"command": "stop"}', self.clock())
+            brake_until = self.clock() + BRAKE_ON_EXIT_S
+            while self.clock() < brake_until:
+                self._cycle(serve=False)
+        finally:
+            sys.setswitchinterval(previous_interval)
+            self.close()
+        return 0
+
+    def _cycle_until_stopped(self) -> None:
+        telemetry_every = max(1, round(self.config.rate_hz / self.config.zenoh.telemetry_hz))
+        interval = watchdog_interval_s()
+        watchdog_every = max(1, int(interval * self.config.rate_hz)) if interval else 0
+        seen_changes = self.loop.state_changes
+        cycle = 0
+        while not self._stop.is_set():
+            self._cycle(serve=True)
+            cycle += 1
+            if self.loop.state_changes != seen_changes:
+                seen_changes = self.loop.state_changes
+                self.api.publish_status(self.loop.status())
+                self.notifier.status(self._status_line())
+            if cycle % telemetry_every == 0:
+                self.loop.timing = self.scheduler.stats()
+                self.api.publish_telemetry(self.loop.telemetry(self.clock()))
+            if watchdog_every and cycle % watchdog_every == 0:
+                self.notifier.watchdog()
+
+    def _cycle(self, *, serve: bool) -> None:
+        now = self.scheduler.wait()
+        loop = self.loop
+        if serve:
+            self._serve_requests(now)
+        loop.note_bus(self.can.healthy, self.can.last_error)
+        loop.read(self.can.drain())
+        loop.update(now)
+        frames = loop.write(self.clock())
+        stamp = time.time()
+        for frame in frames:
+            frame.timestamp = stamp
+        self.can.send(frames)
+        self.scheduler.done(loop.latency_s)
+        loop.period_ms = 1e3 * self.scheduler.latest_period_s
+        events, paths = loop.drain_events()
+        if self.recorder is not None:
+            assert loop.last_cycle is not None
+            self.recorder.record(loop.last_cycle)
+            for event in events:
+                self.recorder.event(event)
+            for path in paths:
+                self.recorder.desired_path(path)
+
+    def close(self) -> None:
+        """Close zenoh (the liveliness token goes), the recording, the CAN log and the bus."""
+        self.api.close()
+        if self.recorder is not None:
+            self.recorder.close()
+        self.can.stop()
+        if self._can_log is not None:
+            self._can_log.close()
+        self.notifier.close()

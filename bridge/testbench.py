@@ -1,0 +1,219 @@
+"""A two-process test bench: `vtrack-sim` and `vtrack-bridge` on a udp_multicast CAN bus, driven over zenoh.
+
+This is how the end-to-end tests and tools/bench_loop.py run the real service against the simulated
+crawler on machines without SocketCAN: two processes on an interface-local IPv6 multicast group
+(hop limit 0, a port of their own), the bridge's zenoh API on a loopback port of its own, the
+simulator's ground truth in a CSV file. Nothing here is used by the service itself.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+
+
+def free_tcp_port() -> int:
+    """A loopback TCP port free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def udp_can_env(port: int) -> dict[str, str]:
+    """python-can's environment configuration of a private udp_multicast bus."""
+    return {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": GROUP,
+            "CAN_CONFIG": json.dumps({"hop_limit": 0, "port": port})}
+
+
+def zenoh_client_config(port: int) -> zenoh.Config:
+    """A client session to a loopback endpoint, multicast scouting off."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+def read_truth(path: str | Path) -> dict[str, np.ndarray]:
+    """The simulator's ground-truth CSV as columns (numeric ones as float arrays)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns: dict[str, np.ndarray] = {}
+    if not rows:
+        return columns
+    for name in rows[0]:
+        values = [row[name] for row in rows if row[name] is not None]
+        try:
+            columns[name] = np.asarray(values, dtype=float)
+        except ValueError:
+            columns[name] = np.asarray(values)
+    return columns
+
+
+class Bench:
+    """vtrack-sim and vtrack-bridge as processes; a zenoh client to upload, command and watch."""
+
+    def __init__(
+        self,
+        workdir: str | Path,
+        *,
+        sim_args: Sequence[str] = ("--ground", "concrete"),
+        bridge_args: Sequence[str] = (),
+        can_port: int | None = None,
+        vehicle_id: str = "crawler1",
+    ) -> None:
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.truth_path = self.workdir / "truth.csv"
+        self.vehicle_id = vehicle_id
+        self.zenoh_port = free_tcp_port()
+        self.can_port = can_port if can_port is not None else 20000 + os.getpid() % 20000
+        self.env = {**os.environ, **udp_can_env(self.can_port), "PYTHONPATH": str(ROOT)}
+        self._sim_args = list(sim_args)
+        self._bridge_args = list(bridge_args)
+        self.sim: subprocess.Popen[bytes] | None = None
+        self.bridge: subprocess.Popen[bytes] | None = None
+        self.session: zenoh.Session | None = None
+        self._logs: list[IO[bytes]] = []
+        self.telemetry: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self.status: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self.latest: dict[str, Any] = {}
+
+    def _spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+        log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 (closed in close())
+        self._logs.append(log)
+        return subprocess.Popen(argv, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+
+    def start_sim(self) -> None:
+        launcher = "from sim.cli import main; raise SystemExit(main())"
+        self.sim = self._spawn("sim", [sys.executable, "-c", launcher, *self._sim_args,
+                                       "--truth", str(self.truth_path)])
+
+    def start_bridge(self) -> None:
+        zenoh_file = self.workdir / "zenoh-bridge.json5"
+        zenoh_file.write_text(json.dumps({
+            "mode": "peer",
+            "listen": {"endpoints": [f"tcp/127.0.0.1:{self.zenoh_port}"]},
+            "scouting": {"multicast": {"enabled": False}},
+        }))
+        self.bridge = self._spawn("bridge", [
+            sys.executable, "-m", "bridge", "--vehicle-id", self.vehicle_id,
+            "--zenoh-config", str(zenoh_file), *self._bridge_args,
+        ])
+        self.session = self._connect()
+        prefix = f"vtrack/{self.vehicle_id}"
+        self.session.declare_subscriber(f"{prefix}/telemetry", lambda s: self.telemetry.put(_json(s)))
+        self.session.declare_subscriber(f"{prefix}/status", lambda s: self.status.put(_json(s)))
+
+    def start(self) -> Bench:
+        """The simulator first (it is the crawler), then the bridge, then the zenoh client."""
+        self.start_sim()
+        self.start_bridge()
+        return self
+
+    def _connect(self, timeout: float = 30.0) -> zenoh.Session:
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                return zenoh.open(zenoh_client_config(self.zenoh_port))
+            except zenoh.ZError:
+                self._check_alive()
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.1)
+
+    def _check_alive(self) -> None:
+        for name, proc in (("sim", self.sim), ("bridge", self.bridge)):
+            if proc is not None and proc.poll() is not None:
+                tail = (self.workdir / f"{name}.log").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"vtrack-{name} exited with {proc.returncode}:\n{tail}")
+
+    def next_telemetry(self, timeout: float = 1.0) -> dict[str, Any] | None:
+        try:
+            self.latest = self.telemetry.get(timeout=timeout)
+        except queue.Empty:
+            self._check_alive()
+            return None
+        return self.latest
+
+    def wait_telemetry(self, condition: Any, timeout: float) -> dict[str, Any]:
+        """The first telemetry sample satisfying condition(sample), or TimeoutError with the latest."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            sample = self.next_telemetry(timeout=0.5)
+            if sample is not None and condition(sample):
+                return sample
+        raise TimeoutError(f"no telemetry satisfied the condition in {timeout} s; latest: {self.latest}")
+
+    def wait_ready(self, timeout: float = 60.0) -> dict[str, Any]:
+        """Until the estimator has converged (uploads are accepted from then on)."""
+        return self.wait_telemetry(lambda s: (s.get("estimator") or {}).get("converged")
+                                   and not s["estimator"]["stale"], timeout)
+
+    def wait_state(self, states: Iterable[str], timeout: float) -> dict[str, Any]:
+        wanted = set(states)
+        return self.wait_telemetry(lambda s: s.get("state") in wanted, timeout)
+
+    def query(self, key: str, payload: str, timeout: float = 10.0) -> dict[str, Any]:
+        assert self.session is not None
+        for reply in self.session.get(f"vtrack/{self.vehicle_id}/{key}", payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_string())
+        return {"accepted": False, "error": "no reply"}
+
+    def upload(self, payload: dict[str, Any] | str) -> dict[str, Any]:
+        return self.query("trajectory", payload if isinstance(payload, str) else json.dumps(payload))
+
+    def command(self, name: str) -> dict[str, Any]:
+        return self.query("command", json.dumps({"command": name}))
+
+    def kill_bridge(self, sig: int = signal.SIGKILL) -> float:
+        """Send `sig` to the bridge; returns the Unix time it was sent (the truth CSV's wall column)."""
+        assert self.bridge is not None
+        sent = time.time()
+        self.bridge.send_signal(sig)
+        return sent
+
+    def truth(self) -> dict[str, np.ndarray]:
+        return read_truth(self.truth_path)
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        for proc in (self.bridge, self.sim):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+        for log in self._logs:
+            log.close()
+
+    def __enter__(self) -> Bench:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def _json(sample: zenoh.Sample) -> dict[str, Any]:
+    return json.loads(sample.payload.to_string())

@@ -1,0 +1,204 @@
+"""`vtrack-sim`: the simulated crawler as its own process on a CAN bus, paced by the wall clock.
+
+The bus comes from python-can's own configuration (its config file, or the environment variables
+CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE and CAN_CONFIG, a JSON object of further arguments such as
+{"hop_limit": 0, "port": 43123} for udp_multicast). Received frames go from a python-can Notifier
+thread into a queue that the simulation thread drains every tick; the simulation runs on absolute
+deadlines (5 ms ticks, no drift) and sends each tick's frames. SIGTERM or SIGINT stops it cleanly.
+Exit codes: 0 done, 1 runtime failure, 2 bad arguments or configuration, 3 bus unavailable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import can
+
+from sim.errors import SimConfigError
+from sim.faults import parse_fault
+from sim.ground import GROUND_ALIASES, GROUND_PRESETS, GroundMap
+from sim.sensors import SensorNoise
+from vtrack.errors import VtrackError
+from vtrack.vehicle import DEFAULT_VEHICLE
+
+if TYPE_CHECKING:
+    from sim.simulator import SimConfig, Simulator
+    from sim.truth import TruthWriter
+
+log = logging.getLogger(__name__)
+
+TICK_S = 0.005  # the IMU period: every frame falls on a tick
+TRUTH_EVERY = 2  # ticks per truth row (100 Hz)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="vtrack-sim",
+        description="Simulated tracked crawler with skid-steer slip physics on a CAN bus (the crawler CAN "
+                    "contract). The bus is opened through python-can's configuration: config file or "
+                    "CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE / CAN_CONFIG.",
+        epilog="example: CAN_INTERFACE=udp_multicast CAN_CHANNEL=ff11:7079:7468:6f6e:6465:6d6f:6d63:6173 "
+               "CAN_CONFIG='{\"hop_limit\": 0, \"port\": 43113}' vtrack-sim --map concrete_to_sand "
+               "--cog-offset 0.03 --truth truth.csv. Fault SPECs: silence:SENSOR:START[:END], "
+               "corrupt:FRACTION[:START[:END]], random:RATE_HZ[:START[:END]], "
+               "delay:SENSOR:SECONDS[:START[:END]], estop:START[:END], motor:left|right:START[:END].",
+    )
+    grounds = ", ".join([*GROUND_PRESETS, *GROUND_ALIASES])
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--ground", default="concrete", metavar="NAME", help=f"uniform ground ({grounds})")
+    where.add_argument("--map", metavar="FILE", help="ground map TOML file, or a packaged map name "
+                                                    "(e.g. concrete_to_sand)")
+    p.add_argument("--cog-offset", type=float, default=DEFAULT_VEHICLE.cog_offset, metavar="METRES",
+                   help="longitudinal centre-of-gravity offset, + forward (default 0)")
+    p.add_argument("--slope", type=float, default=0.0, metavar="DEGREES",
+                   help="lateral slope falling towards world -y (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the sensor noise")
+    p.add_argument("--x0", type=float, default=0.0, metavar="M", help="start x (m)")
+    p.add_argument("--y0", type=float, default=0.0, metavar="M", help="start y (m)")
+    p.add_argument("--theta0", type=float, default=0.0, metavar="RAD", help="start heading (rad)")
+    p.add_argument("--truth", metavar="PATH.csv",
+                   help="write ground truth at 100 Hz: t,wall,x,y,theta,vx,vy,omega,v_l,v_r,ground")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable; see below)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="exact sensors: no noise, bias or dropouts (the localiser latency stays)")
+    p.add_argument("--pose-latency", type=float, default=SensorNoise().pose_latency, metavar="S",
+                   help="age of the OdomPose fixes (default %(default)s s)")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+def build_config(args: argparse.Namespace) -> SimConfig:
+    """The SimConfig the arguments describe; SimConfigError/VtrackError on bad values. (The simulator
+    is imported late, so that --help and argument errors do not wait for numba.)"""
+    from sim.simulator import SimConfig
+
+    vehicle = dataclasses.replace(DEFAULT_VEHICLE, cog_offset=args.cog_offset)
+    noise = SensorNoise.exact(args.pose_latency) if args.no_noise else \
+        dataclasses.replace(SensorNoise(), pose_latency=args.pose_latency)
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise SimConfigError(f"--duration must be a positive number of seconds, got {args.duration!r}")
+    return SimConfig(vehicle=vehicle, ground=args.ground,
+                     ground_map=GroundMap.load(args.map) if args.map else None, slope_deg=args.slope,
+                     seed=args.seed, x0=args.x0, y0=args.y0, theta0=args.theta0, noise=noise,
+                     faults=tuple(parse_fault(spec) for spec in args.fault))
+
+
+class _Inbox(can.Listener):
+    """Notifier callback: hand frames to the simulation thread (never block here)."""
+
+    def __init__(self, own_ids: frozenset[int]) -> None:
+        self.queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._own = own_ids
+        self.errors = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id not in self._own or msg.is_extended_id:  # udp_multicast loops our frames back
+            self.queue.put(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.errors += 1
+        log.warning("CAN receive error: %s", exc)
+
+
+def _run(sim: Simulator, bus: can.BusABC, inbox: _Inbox, stop: threading.Event, writer: TruthWriter | None,
+         duration: float | None) -> None:
+    send_errors = overruns = 0
+    try:
+        start = time.monotonic()
+        k = 0
+        while not stop.is_set() and (duration is None or sim.t < duration - 1e-9):
+            k += 1
+            delay = start + k * TICK_S - time.monotonic()
+            if delay > 0:
+                if stop.wait(delay):
+                    break
+            elif delay < -TICK_S:
+                overruns += 1
+            while True:
+                try:
+                    sim.receive(inbox.queue.get_nowait())
+                except queue.Empty:
+                    break
+            for frame in sim.run_until(k * TICK_S):
+                try:
+                    bus.send(frame)
+                except (can.CanError, OSError) as exc:
+                    send_errors += 1
+                    if send_errors in (1, 10, 100) or send_errors % 1000 == 0:
+                        log.warning("CAN send failed (%d so far): %s", send_errors, exc)
+            if writer is not None and k % TRUTH_EVERY == 0:
+                writer.write(sim.truth(), time.time())
+    finally:
+        if writer is not None:
+            writer.close()
+    log.info("stopped at t=%.2f s: state %s, %d commands refused, %d send errors, %d overruns",
+             sim.t, sim.firmware_state.name, sim.rejected_commands, send_errors, overruns)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="vtrack-sim: %(levelname)s %(message)s")
+    try:
+        config = build_config(args)
+    except (VtrackError, OSError) as exc:
+        print(f"vtrack-sim: error: {exc}", file=sys.stderr)
+        return 2
+    from firmware_protocol.codec import MESSAGE_IDS
+    from firmware_protocol.messages import BridgeHeartbeat, MotorCommand
+    from sim.simulator import Simulator
+    from sim.truth import TruthWriter
+
+    sim = Simulator(config)  # loads (or compiles) the numba core before the clock starts
+    try:
+        writer = TruthWriter(args.truth) if args.truth else None
+    except OSError as exc:
+        print(f"vtrack-sim: error: cannot write the truth file: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bus = can.Bus()
+    except Exception as exc:  # python-can raises many types (config, OS, interface errors)
+        print(f"vtrack-sim: error: cannot open the CAN bus from python-can's configuration: {exc}",
+              file=sys.stderr)
+        if writer is not None:
+            writer.close()
+        return 3
+    own = frozenset(i for cls, i in MESSAGE_IDS.items() if cls not in (MotorCommand, BridgeHeartbeat))
+    inbox = _Inbox(own)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    notifier = can.Notifier(bus, [inbox], timeout=0.1)
+    bus_config = can.util.load_config()
+    log.info("running on %s %s, ground %s, slope %.1f deg, CoG offset %.3f m, seed %d",
+             bus_config.get("interface"), bus_config.get("channel"), args.map or args.ground,
+             config.slope_deg, config.vehicle.cog_offset, config.seed)
+    try:
+        _run(sim, bus, inbox, stop, writer, args.duration)
+    except OSError as exc:
+        print(f"vtrack-sim: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        notifier.stop()
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

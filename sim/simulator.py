@@ -1,0 +1,246 @@
+"""The simulated crawler: physics, drives, firmware, sensors and faults behind one frame interface.
+
+`Simulator(config)` is stepped by its caller: `run_until(t)` advances the physics in fixed steps and
+returns every frame that fell due, stamped with its simulation time; `receive(frame)` hands the
+firmware a frame from the bus at the current time. No threads and no clocks, so a run is
+deterministic under the seed: the vehicle service's lockstep mode and `vtrack-sim` (which paces it by
+the wall clock) drive this same object.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from firmware_protocol.codec import RATES_HZ, Sequencer, encode_frame
+from firmware_protocol.messages import (
+    CrawlerState,
+    CrawlerStatus,
+    ImuAccel,
+    ImuGyro,
+    Message,
+    OdomPose,
+    OdomVelocity,
+    TrackPositions,
+    TrackSpeeds,
+)
+from sim import physics as ph
+from sim.drives import DriveParams
+from sim.errors import SimConfigError
+from sim.faults import FAULT_TYPES, Fault, FaultInjector
+from sim.firmware import Firmware, FirmwareParams
+from sim.ground import GroundMap, ground_preset
+from sim.physics import ContactParams, Physics
+from sim.sensors import SensorNoise, Sensors
+from sim.truth import TruthSample
+from vtrack.geometry import wrap_angle
+from vtrack.kinematics import Motion
+from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
+
+_SENT = (TrackSpeeds, TrackPositions, ImuGyro, ImuAccel, OdomVelocity, OdomPose, CrawlerStatus)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything a run depends on. `ground_map`, when given, replaces the uniform `ground`; the
+    slope is fixed in the world, falling towards world -y. Validated on construction."""
+
+    vehicle: VehicleParams = DEFAULT_VEHICLE
+    ground: str = "concrete"
+    ground_map: GroundMap | None = None
+    slope_deg: float = 0.0
+    seed: int = 0
+    x0: float = 0.0
+    y0: float = 0.0
+    theta0: float = 0.0
+    physics_rate_hz: float = 1000.0
+    substeps: int = 2  # implicit substeps per physics step (2 kHz at the default rate)
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    faults: tuple[Fault, ...] = ()
+    cog_height: float = 0.08  # m above ground
+    drive: DriveParams = field(default_factory=DriveParams)
+    firmware: FirmwareParams = field(default_factory=FirmwareParams)
+    contact: ContactParams = field(default_factory=ContactParams)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "faults", tuple(self.faults))
+        ground_preset(self.ground)
+        if not isinstance(self.vehicle, VehicleParams):
+            raise SimConfigError(f"vehicle must be a VehicleParams, got {self.vehicle!r}")
+        if self.ground_map is not None and not isinstance(self.ground_map, GroundMap):
+            raise SimConfigError(f"ground_map must be a GroundMap, got {self.ground_map!r}")
+        if not (math.isfinite(self.slope_deg) and abs(self.slope_deg) <= 35.0):
+            raise SimConfigError(f"slope_deg must be within +-35 degrees, got {self.slope_deg!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise SimConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
+        for name in ("x0", "y0", "theta0"):
+            if not math.isfinite(getattr(self, name)):
+                raise SimConfigError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if abs(self.x0) > 1000.0 or abs(self.y0) > 1000.0:
+            raise SimConfigError("x0 and y0 must lie within +-1000 m (the localiser's range)")
+        rate = self.physics_rate_hz
+        if not (math.isfinite(rate) and rate >= 1000.0 and rate == int(rate)
+                and all(rate % hz == 0 for hz in (RATES_HZ[m] for m in _SENT))):
+            raise SimConfigError(f"physics_rate_hz must be an integer >= 1000 that every sensor rate divides "
+                                 f"(a multiple of 200), got {rate!r}")
+        if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 64):
+            raise SimConfigError(f"substeps must be an integer 1..64, got {self.substeps!r}")
+        if not (math.isfinite(self.cog_height) and 0.0 <= self.cog_height <= 0.5):
+            raise SimConfigError(f"cog_height must be in [0, 0.5] m, got {self.cog_height!r}")
+        if not (isinstance(self.contact.elements, int) and 4 <= self.contact.elements <= 64):
+            raise SimConfigError(f"contact elements must be an integer 4..64, got {self.contact.elements!r}")
+        if not (self.contact.v_floor > 0.0 and self.contact.v_eps > 0.0):
+            raise SimConfigError("contact v_floor and v_eps must be > 0")
+        for fault in self.faults:
+            if not isinstance(fault, FAULT_TYPES):
+                raise SimConfigError(f"not a fault specification: {fault!r}")
+
+    def ground_layout(self) -> GroundMap:
+        """The ground map of the run (the uniform preset `ground` when no map is given)."""
+        return self.ground_map if self.ground_map is not None else GroundMap.uniform(self.ground)
+
+
+class Simulator:
+    """The crawler on the bus, stepped by its caller (see the module docstring)."""
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        vehicle = config.vehicle
+        self._rate = int(config.physics_rate_hz)
+        sensor_seed, fault_seed = np.random.SeedSequence(config.seed).spawn(2)
+        self._latency = round(config.noise.pose_latency * self._rate)
+        self.physics = physics = Physics(vehicle, config.drive, config.contact, cog_height=config.cog_height,
+                               slope_rad=math.radians(config.slope_deg), dt=1.0 / self._rate,
+                               substeps=config.substeps, x0=config.x0, y0=config.y0, theta0=config.theta0,
+                               ring_size=self._latency + 512)
+        self.firmware = Firmware(vehicle, config.firmware)
+        self.sensors = Sensors(config.noise, np.random.default_rng(sensor_seed),
+                               ticks_per_metre=vehicle.ticks_per_metre,
+                               slope_rad=math.radians(config.slope_deg))
+        self.faults = FaultInjector(config.faults, np.random.default_rng(fault_seed))
+        self._map = config.ground_layout()
+        self._half_gauge = vehicle.gauge / 2
+        self._seq = Sequencer()
+        self._periods = {m: round(self._rate / RATES_HZ[m]) for m in _SENT}
+        self._tick = math.gcd(*self._periods.values())
+        self._pending: list[can.Message] = []
+        self._set_ground()
+        physics.advance(0)  # loads (or compiles) the numba core now, not in the first step
+        self._update_firmware(0.0)
+        self._pending.append(self._frame(self.firmware.status(), 0.0))
+
+    # --- the caller's interface -----------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """Simulation time (s) since start."""
+        return self.physics.steps / self._rate
+
+    @property
+    def firmware_state(self) -> CrawlerState:
+        return self.firmware.state
+
+    @property
+    def rejected_commands(self) -> int:
+        """MotorCommand frames refused so far (CrawlerStatus carries this modulo 2^16)."""
+        return self.firmware.rejected
+
+    def run_until(self, t_end: float) -> list[can.Message]:
+        """Advance to t_end (rounded down to a physics step) and return the frames that fell due, in time
+        order, each stamped with its simulation time. A t_end in the past does nothing."""
+        if not math.isfinite(t_end):
+            raise SimConfigError(f"run_until needs a finite time, got {t_end!r}")
+        t_from = self.t
+        target = math.floor(t_end * self._rate + 1e-6)
+        frames, self._pending = self._pending, []
+        physics = self.physics
+        rate = self._rate
+        while physics.steps < target:
+            k = physics.steps
+            nxt = min(target, (k // self._tick + 1) * self._tick, self._next_event_step(k))
+            self._set_ground()
+            cmd = self.firmware.drive_command()
+            physics.set_drives(cmd.left, cmd.right, cmd.rate, cmd.left_on, cmd.right_on)
+            physics.advance(nxt - k)
+            s = physics.state
+            self.firmware.draw((nxt - k) / rate, abs(s[ph.FML] * s[ph.VBL]) + abs(s[ph.FMR] * s[ph.VBR]))
+            t = nxt / rate
+            changed = self._update_firmware(t)
+            self._sample(nxt, t, changed, frames)
+        return self.faults.apply(frames, t_from, self.t)
+
+    def receive(self, msg: can.Message) -> None:
+        """A frame from the bus reaches the firmware now; malformed frames are counted, never raised."""
+        self.firmware.receive(self.t, msg)
+        if self._update_firmware(self.t):
+            self._pending.append(self._frame(self.firmware.status(), self.t))
+
+    def inject(self, fault: Fault) -> None:
+        """Add a fault (absolute simulation times; a window that has begun acts from now)."""
+        self.faults.add(fault)
+        if self._update_firmware(self.t):
+            self._pending.append(self._frame(self.firmware.status(), self.t))
+
+    def truth(self) -> TruthSample:
+        s = self.physics.state
+        ground = self._map.at(s[ph.X], s[ph.Y]).name
+        return TruthSample(self.t, float(s[ph.X]), float(s[ph.Y]), wrap_angle(float(s[ph.TH])),
+                           float(s[ph.VX]), float(s[ph.VY]), float(s[ph.WZ]), float(s[ph.VBL]),
+                           float(s[ph.VBR]), ground)
+
+    def true_motion(self) -> Motion:
+        """True body velocity of the vehicle centre and belt speeds now (for the oracle, paper Eq. 6)."""
+        s = self.physics.state
+        return Motion(self.t, float(s[ph.VX]), float(s[ph.VY]), float(s[ph.WZ]), float(s[ph.VBL]),
+                      float(s[ph.VBR]))
+
+    # --- internals ------------------------------------------------------------------------------------------
+
+    def _next_event_step(self, k: int) -> int:
+        """First step after k at which the firmware's state can change by itself or a fault begins/ends."""
+        times = self.faults.edges()
+        deadline = self.firmware.next_deadline()
+        if deadline is not None:
+            times.append(deadline)
+        steps = [math.ceil(t * self._rate - 1e-6) for t in times]
+        return min((s for s in steps if s > k), default=k + self._tick)
+
+    def _set_ground(self) -> None:
+        s = self.physics.state
+        if not self._map.regions:
+            self.physics.set_ground(self._map.default, self._map.default)
+            return
+        dx = -math.sin(s[ph.TH]) * self._half_gauge
+        dy = math.cos(s[ph.TH]) * self._half_gauge
+        x, y = s[ph.X], s[ph.Y]
+        self.physics.set_ground(self._map.at(x + dx, y + dy), self._map.at(x - dx, y - dy))
+
+    def _update_firmware(self, t: float) -> bool:
+        estop, motors = self.faults.firmware_faults(t)
+        return self.firmware.update(t, estop=estop, motor_faults=motors)
+
+    def _frame(self, msg: Message, t: float) -> can.Message:
+        return encode_frame(msg, self._seq.next(type(msg)), t)
+
+    def _sample(self, step: int, t: float, status_changed: bool, out: list[can.Message]) -> None:
+        """Append the frames due at `step` (state after that step)."""
+        periods = self._periods
+        s = self.physics.row(step)
+        sensors = self.sensors
+        if step % periods[TrackSpeeds] == 0:
+            out.append(self._frame(sensors.track_speeds(s), t))
+        if step % periods[TrackPositions] == 0:
+            out.append(self._frame(sensors.track_positions(s), t))
+        if step % periods[ImuGyro] == 0:
+            out.append(self._frame(sensors.gyro(s, RATES_HZ[ImuGyro]), t))
+        if step % periods[ImuAccel] == 0:
+            out.append(self._frame(sensors.accel(s, RATES_HZ[ImuAccel]), t))
+        if step % periods[OdomVelocity] == 0:
+            out.append(self._frame(sensors.ground_velocity(s), t))
+        if step % periods[OdomPose] == 0:
+            out.append(self._frame(sensors.pose(self.physics.row(max(0, step - self._latency))), t))
+        if status_changed or step % periods[CrawlerStatus] == 0:
+            out.append(self._frame(self.firmware.status(), t))

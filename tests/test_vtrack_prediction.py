@@ -1,0 +1,159 @@
+"""SphereArPredictor (paper Section 4): continuity through turning switches, beats holding, hold, bounds."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.kinematics import Motion, VirtualRobot
+from vtrack.prediction import PredictorConfig, SphereArPredictor, tread_angle, tread_from_angle
+
+DT = 0.01
+SPEED = 0.3
+GAUGE_ROBOT = VirtualRobot(0.0, 0.0, 0.25)
+
+
+def true_robot(t: float) -> VirtualRobot:
+    """A smoothly varying virtual robot (ground changing under the vehicle)."""
+    return VirtualRobot(0.04 + 0.02 * math.sin(0.4 * t), 0.01 * math.cos(0.3 * t),
+                        0.45 + 0.08 * math.sin(0.25 * t))
+
+
+def yaw_rate(t: float) -> float:
+    """Figure-eight-like turning: counter-clockwise, then clockwise, every 2 pi s."""
+    return 0.6 * math.sin(0.5 * t)
+
+
+def motion(t: float, rng: np.random.Generator | None = None) -> Motion:
+    """Exact rigid-body motion realising true_robot(t) (inverse of paper Eq. 6), optionally noisy."""
+    w, r = yaw_rate(t), true_robot(t)
+    v_ox, v_oy = SPEED + w * r.y, -w * r.x
+    if rng is not None:
+        v_ox, v_oy, w = v_ox + rng.normal(0, 0.002), v_oy + rng.normal(0, 0.002), w + rng.normal(0, 0.003)
+    return Motion(t, v_ox, v_oy, w, SPEED - yaw_rate(t) * r.tread / 2, SPEED + yaw_rate(t) * r.tread / 2)
+
+
+def run(config: PredictorConfig, rng: np.random.Generator | None, seconds: float = 40.0):
+    """Feed the motion; return per step (t, predicted robot, last measured robot, sphere)."""
+    predictor = SphereArPredictor(config, GAUGE_ROBOT)
+    out = []
+    for i in range(int(seconds / DT)):
+        t = i * DT
+        predicted = predictor.update(motion(t, rng))
+        out.append((t, predicted, predictor.measured, predictor.sphere))
+    return out
+
+
+def _rms_where_turning(results, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """RMS error (x, y, T') of the prediction and of holding the last measurement against the truth
+    k steps ahead, over samples after 3 s where |w| > 0.1 rad/s (the parameters are observable)."""
+    predicted, held = [], []
+    for t, p, m, _ in results:
+        future = t + k * DT
+        if t > 3.0 and abs(yaw_rate(future)) > 0.1:
+            r = true_robot(future)
+            predicted.append((p.x - r.x, p.y - r.y, p.tread - r.tread))
+            held.append((m.x - r.x, m.y - r.y, m.tread - r.tread))
+    return np.sqrt(np.mean(np.square(predicted), axis=0)), np.sqrt(np.mean(np.square(held), axis=0))
+
+
+def test_prediction_is_continuous_through_ccw_to_cw_switches() -> None:
+    config = PredictorConfig(horizon_steps=3)
+    results = run(config, None)
+    after_start = [r for r in results if r[0] > 1.0]  # after the first informative samples
+    sphere = np.array([s for *_, s in after_start])
+    robots = np.array([(p.x, p.y, p.tread) for _, p, _, _ in after_start])
+    switches = sum(1 for a, b in itertools.pairwise(results) if yaw_rate(a[0]) * yaw_rate(b[0]) < 0)
+    assert switches >= 6
+    # One step of the true robot moves < 0.3 mm. Around each switch the prediction holds (x_o', y_o'
+    # while |h| < 0.02, about 0.13 s; T' while |w| < 0.05, 0.33 s) and then catches up with what the
+    # truth did meanwhile (< 1.1 mm, 1.1 mm, 6.7 mm): nothing larger may jump, in particular no flip.
+    assert np.abs(np.diff(sphere, axis=0)).max() < 0.01
+    assert np.all(np.abs(np.diff(robots, axis=0)).max(axis=0) < (2e-3, 2e-3, 8e-3))
+    rms, _ = _rms_where_turning(results, 3)
+    assert np.all(rms < 1e-4)  # noise-free: within 0.1 mm of the true robot 3 steps ahead
+
+
+@pytest.mark.parametrize("k", [3, 5])
+def test_prediction_beats_holding_the_last_measurement(k: int) -> None:
+    clean, clean_held = _rms_where_turning(run(PredictorConfig(horizon_steps=k), None), k)
+    assert np.all(clean < 0.1 * clean_held)
+    noisy, noisy_held = _rms_where_turning(run(PredictorConfig(horizon_steps=k), np.random.default_rng(4)), k)
+    assert np.all(noisy < 0.8 * noisy_held)
+
+
+def test_hold_at_standstill_and_when_driving_straight_without_slip() -> None:
+    predictor = SphereArPredictor(PredictorConfig(), GAUGE_ROBOT)
+    assert predictor.update(Motion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)) == GAUGE_ROBOT  # nothing seen yet
+    for i in range(300):
+        predictor.update(motion(i * DT))
+    last, measured = predictor.predicted, predictor.measured
+    for i in range(100):  # standstill, then straight driving with equal belts and no slip
+        v = 0.0 if i < 50 else SPEED
+        assert predictor.update(Motion(3.0 + i * DT, v, 0.0, 0.0, v, v)) == last
+    assert predictor.measured == measured
+
+
+def test_tread_is_held_while_not_turning_but_the_centre_follows_lateral_slip() -> None:
+    predictor = SphereArPredictor(PredictorConfig(omega_min=0.05), GAUGE_ROBOT)
+    for i in range(300):
+        predictor.update(motion(i * DT))
+    tread = predictor.predicted.tread
+    # Sliding sideways at w = 0.02 rad/s: T' = (v_r - v_l)/w is not measurable, x_o' = -v_oy/w is large.
+    for i in range(50):
+        robot = predictor.update(Motion(3.0 + i * DT, SPEED, -0.02, 0.02, SPEED - 0.005, SPEED + 0.005))
+    assert robot.tread == tread
+    assert robot.x == pytest.approx(predictor.config.x_bound)  # -v_oy / w = 1 m, clipped
+
+
+def test_reset_returns_to_the_initial_robot() -> None:
+    predictor = SphereArPredictor(PredictorConfig(), GAUGE_ROBOT)
+    for i in range(200):
+        predictor.update(motion(i * DT))
+    assert predictor.predicted != GAUGE_ROBOT
+    predictor.reset()
+    assert predictor.predicted == GAUGE_ROBOT and predictor.measured is None
+    assert predictor.update(Motion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)) == GAUGE_ROBOT
+
+
+finite = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(finite, finite, finite, finite, finite), min_size=1, max_size=60))
+def test_outputs_are_finite_and_bounded_for_any_motion(samples: list[tuple[float, ...]]) -> None:
+    config = PredictorConfig(x_bound=0.4, y_bound=0.3, tread_bounds=(0.2, 1.0))
+    predictor = SphereArPredictor(config, GAUGE_ROBOT)
+    for i, (v_ox, v_oy, w, v_l, v_r) in enumerate(samples):
+        robot = predictor.update(Motion(i * DT, v_ox, v_oy, w, v_l, v_r))
+        assert abs(robot.x) <= 0.4 and abs(robot.y) <= 0.3 and 0.2 <= robot.tread <= 1.0
+        beta, gamma = predictor.sphere
+        assert math.isfinite(beta) and abs(gamma) <= math.pi / 2
+
+
+def test_tread_angle_round_trip_and_bounds() -> None:
+    for tread, w in ((0.4, 0.3), (0.4, -0.3), (0.9, 1e-4)):
+        assert tread_from_angle(tread_angle(0.3 + w * tread / 2, 0.3 - w * tread / 2, w), (0.1, 2.0)) == (
+            pytest.approx(tread)
+        )
+    assert tread_from_angle(0.0, (0.1, 2.0)) == 2.0  # w = 0, belts differ: T' infinite
+    assert tread_from_angle(math.pi / 2, (0.1, 2.0)) == 0.1  # belts equal while turning: T' = 0
+    assert tread_from_angle(2.0, (0.1, 2.0)) == 0.1  # T' < 0
+    assert tread_from_angle(math.pi + 0.5, (0.1, 2.0)) == pytest.approx(1.0 / math.tan(0.5))
+
+
+def test_bad_configuration_and_input_are_refused() -> None:
+    with pytest.raises(VtrackError, match="order"):
+        PredictorConfig(order=0)
+    with pytest.raises(VtrackError, match="tread_bounds"):
+        PredictorConfig(tread_bounds=(0.5, 0.2))
+    with pytest.raises(VtrackError, match="x_bound"):
+        PredictorConfig(x_bound=-1.0)
+    with pytest.raises(NonFiniteError):
+        Motion(0.0, math.nan, 0.0, 0.0, 0.0, 0.0)  # a Motion cannot even carry NaN to the predictor

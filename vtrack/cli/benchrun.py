@@ -1,0 +1,269 @@
+"""Running scenarios in lockstep (simulator + the real vehicle-service loop) for the demo and the bench.
+
+One run = one scenario, one named controller, one seed: wait for the loop's estimator to converge,
+upload the scenario's trajectory, step until FINISHED (or FAULT, or the scenario's time limit). A run
+that raises, faults or diverges becomes a record with its error: the bench reports it, never hides it.
+Runs are independent and deterministic under their seed, so the grid runs in any order on any number
+of processes (spawn-safe: workers get plain picklable specs and import everything themselves).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sim.scenarios import CALIBRATION, Scenario, scenario
+from vtrack.cli.benchreport import Trace
+from vtrack.errors import VtrackError
+from vtrack.kinematics import Motion, VirtualRobot
+
+if TYPE_CHECKING:
+    from bridge.lockstep import Lockstep, LockstepResult
+    from bridge.recorder import Recorder
+
+log = logging.getLogger(__name__)
+
+DIVERGED_M = 0.5
+"""A run whose true position error exceeds this (m) has lost the path: it is stopped and counted failed."""
+READY_TIMEOUT_S = 5.0
+"""Simulated time allowed for the loop's estimator to converge before the upload (s)."""
+CALIBRATION_SEED = 1000
+"""Seed of the calibration run, apart from the bench's seeds 0..N-1."""
+TRACE_STEP = 5
+"""Every TRACE_STEP-th cycle goes into a figure's trace (20 Hz at the 100 Hz control rate)."""
+
+
+class RunError(VtrackError):
+    """A lockstep run could not start or went wrong (the message says how)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RunSpec:
+    """One run of the grid (plain values: it crosses to a worker process)."""
+
+    scenario: str
+    controller: str
+    seed: int
+    fixed_robot: tuple[float, float, float] | None = None  # (x, y, tread) for "fixed"
+    max_time: float | None = None  # cap on the simulated seconds after the upload (quick looks, tests)
+    trace: bool = False  # keep the path for the figure
+
+
+@dataclass(frozen=True, slots=True)
+class RunOutcome:
+    """A run's JSON-ready record and, when asked for, its trace."""
+
+    record: dict[str, Any]
+    trace: Trace | None = None
+
+
+def wait_and_upload(lockstep: Lockstep, trajectory_payload: dict[str, Any], timeout_s: float) -> float:
+    """Step until the loop is ready for an upload (estimator converged, no stale sensor), upload, and
+    return the time of acceptance. Raises RunError with the loop's reason when it is refused."""
+    limit = lockstep.t + timeout_s
+    every = max(1, round(0.1 / lockstep.period))
+    while True:
+        status = lockstep.loop.telemetry(lockstep.t).get("estimator") or {}
+        if status.get("converged") and not status.get("stale"):
+            break
+        if lockstep.t >= limit:
+            raise RunError(f"the loop was not ready for an upload after {timeout_s:g} s of simulated time: "
+                           f"estimator {status or 'without an estimate'}")
+        for _ in range(every):
+            lockstep.step()
+    reply = lockstep.upload(trajectory_payload)
+    if not reply.get("accepted"):
+        raise RunError(f"the vehicle service refused the trajectory: {reply.get('error')}")
+    return lockstep.t
+
+
+def _divergence_guard(lockstep: Lockstep, trajectory_arrays: dict[str, np.ndarray], start: float,
+                      found: list[str]) -> Callable[[float, float], None]:
+    """A progress callback that stops the run (a stop command) once the true error exceeds DIVERGED_M."""
+    t_ref, x_ref, y_ref = trajectory_arrays["t"], trajectory_arrays["x"], trajectory_arrays["y"]
+
+    def check(t: float, _fraction: float) -> None:
+        truth = lockstep.sim.truth()
+        tau = t - start
+        error = math.hypot(truth.x - float(np.interp(tau, t_ref, x_ref)),
+                           truth.y - float(np.interp(tau, t_ref, y_ref)))
+        if not found and not (error <= DIVERGED_M):  # also catches NaN
+            found.append(f"diverged: true position error {error:.2f} m > {DIVERGED_M} m at t = {tau:.1f} s")
+            lockstep.command({"command": "stop"})
+
+    return check
+
+
+def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
+                 progress: Callable[[float, float], None] | None = None,
+                 pace: Callable[[float], None] | None = None) -> tuple[LockstepResult, list[str], float]:
+    """Run one scenario in lockstep: (result, problems found, time of acceptance).
+
+    `progress(t, fraction)` is called about ten times per simulated second; `pace(t)` likewise (the
+    demo's --realtime sleeps in it). Raises VtrackError when the run cannot start.
+    """
+    from bridge.lockstep import Lockstep
+    from vtrack.payload import trajectory_to_payload
+
+    sc = _scenario(spec.scenario)
+    trajectory = sc.trajectory()
+    fixed = None if spec.fixed_robot is None else VirtualRobot(*spec.fixed_robot)
+    with Lockstep(sc.sim_config(spec.seed), None, spec.controller, fixed_robot=fixed,
+                  recorder=recorder) as lockstep:
+        start = wait_and_upload(lockstep, trajectory_to_payload(trajectory), READY_TIMEOUT_S)
+        problems: list[str] = []
+        guard = _divergence_guard(lockstep, trajectory.arrays(), start, problems)
+
+        def on_progress(t: float, fraction: float) -> None:
+            guard(t, fraction)
+            if progress is not None:
+                progress(t - start, fraction)
+            if pace is not None:
+                pace(t)
+
+        limit = spec.max_time if spec.max_time is not None else sc.time_limit(trajectory)
+        result = lockstep.run(start + limit, on_progress)
+    return result, problems, start
+
+
+def _scenario(name: str) -> Scenario:
+    return CALIBRATION if name == CALIBRATION.name else scenario(name)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def record_of(spec: RunSpec, result: LockstepResult, problems: Sequence[str], start: float,
+              wall_s: float) -> dict[str, Any]:
+    """The JSON-ready record of a finished lockstep run."""
+    errors = list(problems)
+    if result.final_state == "FAULT":
+        errors.append("; ".join(result.faults) or "FAULT")
+    if result.metrics is None:
+        errors.append("nothing was tracked")
+    finished = next((t for t, s in result.states if s == "FINISHED"), None)
+    record: dict[str, Any] = {
+        "scenario": spec.scenario, "controller": spec.controller, "seed": spec.seed,
+        "completed": bool(result.completed and not errors),
+        "error": "; ".join(errors) or None,
+        "final_state": result.final_state,
+        "faults": list(result.faults),
+        "finished_after_s": None if finished is None else finished - start,
+        "sim_time_s": result.sim_time_s,
+        "wall_s": wall_s,
+    }
+    metrics = {} if result.metrics is None else asdict(result.metrics)
+    for key in ("rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps", "effort_rate_mps2",
+                "saturation_s", "duration_s"):
+        record[key] = _finite_or_none(float(metrics[key])) if key in metrics else None
+    return record
+
+
+def failed_record(spec: RunSpec, error: str, wall_s: float) -> dict[str, Any]:
+    """The record of a run that raised before producing a result."""
+    record = {"scenario": spec.scenario, "controller": spec.controller, "seed": spec.seed,
+              "completed": False, "error": error, "final_state": None, "faults": [],
+              "finished_after_s": None, "sim_time_s": None, "wall_s": wall_s}
+    record.update(dict.fromkeys(("rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps",
+                                 "effort_rate_mps2", "saturation_s", "duration_s")))
+    return record
+
+
+def trace_of(result: LockstepResult) -> Trace:
+    """The tracked part of a run's true path and its position error, thinned for a figure."""
+    tracked = result.tracked
+    t = result.t[tracked][::TRACE_STEP]
+    x = result.truth["x"][tracked][::TRACE_STEP]
+    y = result.truth["y"][tracked][::TRACE_STEP]
+    dx = result.desired.get("x", np.zeros(0))[::TRACE_STEP]
+    dy = result.desired.get("y", np.zeros(0))[::TRACE_STEP]
+    error = np.hypot(x - dx, y - dy) if dx.shape == x.shape else np.zeros_like(x)
+    t0 = float(t[0]) if t.size else 0.0
+    return Trace((t - t0).tolist(), x.tolist(), y.tolist(), error.tolist())
+
+
+def run_one(spec: RunSpec) -> RunOutcome:
+    """Run one spec and never raise: any error becomes the record's "error" (worker entry point)."""
+    started = time.perf_counter()
+    try:
+        result, problems, start = run_lockstep(spec)
+    except Exception as exc:  # a crashing controller is a result of the bench, not a crash of it
+        log.debug("run %s failed", spec, exc_info=True)
+        return RunOutcome(failed_record(spec, f"{type(exc).__name__}: {exc}", time.perf_counter() - started))
+    record = record_of(spec, result, problems, start, time.perf_counter() - started)
+    return RunOutcome(record, trace_of(result) if spec.trace else None)
+
+
+def motions_of(result: LockstepResult) -> list[Motion]:
+    """The loop's measured motion (estimated body velocity and measured belt speeds) while tracking."""
+    return [Motion(r.t, r.v_ox, r.v_oy, r.omega, r.belt_left, r.belt_right)
+            for r, tracked in zip(result.records, result.tracked, strict=True) if tracked]
+
+
+def calibrate(seed: int = CALIBRATION_SEED, max_time: float | None = None) -> tuple[VirtualRobot, int]:
+    """The "fixed" controller's constant virtual robot from a calibration run on concrete.
+
+    The naive controller drives the calibration figure-eight (both turning directions, curvature 0 to
+    3 1/m) and `strategies.identify_fixed_robot` fits constant parameters to the loop's own measured
+    motion, as one would on the real vehicle. Returns the robot and the number of cycles used.
+    """
+    from vtrack.strategies import identify_fixed_robot
+
+    result, problems, _ = run_lockstep(RunSpec(CALIBRATION.name, "naive", seed, max_time=max_time))
+    if problems or result.final_state == "FAULT":
+        raise RunError(f"the calibration run failed: {'; '.join([*problems, *result.faults])}")
+    motions = motions_of(result)
+    return identify_fixed_robot(motions), len(motions)
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _quiet_worker() -> None:
+    """Worker initialiser: the loop's expected warnings (e.g. a stopped diverged run) stay in the records."""
+    logging.getLogger().addHandler(logging.NullHandler())
+    logging.getLogger().setLevel(logging.ERROR)
+
+
+class Pool:
+    """Runs specs on `workers` spawned processes (in this process when workers == 1)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._executor = (None if workers <= 1 else ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_quiet_worker))
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
+        if self._executor is not None:
+            return self._executor.submit(fn, *args)
+        future: Future[Any] = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as exc:
+            future.set_exception(exc)
+        return future
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> Pool:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

@@ -1,0 +1,177 @@
+"""`vtrack demo`: the main job in one command, the simulator in lockstep with the real vehicle-service loop.
+
+By default a 2 m figure-eight that crosses from concrete onto sand with the centre of gravity 0.03 m
+forward, tracked by the paper's method (sphere-AR prediction of the virtual robot). It prints a short
+table of the true tracking errors, and the rerun recording it wrote with the command that opens it.
+Exit status: 0 when the run went as asked, 1 when it faulted, diverged or could not start, 2 on bad
+usage (unknown names list the valid ones).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from vtrack.errors import VtrackError
+
+DEFAULT_LOG_DIR = Path("runs")
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `vtrack demo` on the `vtrack` command's subparsers."""
+    parser = subparsers.add_parser(
+        "demo", help="the main job: simulator + vehicle service in lockstep, a figure-eight onto sand",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="demo", metavar="NAME", help="scenario (default: demo)")
+    parser.add_argument("--controller", default="predicted", metavar="NAME",
+                        help="controller (default: predicted, the paper's method)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="simulator seed (default 0)")
+    parser.add_argument("--log-dir", type=Path, default=DEFAULT_LOG_DIR, metavar="DIR",
+                        help=f"directory of the rerun recording (default: ./{DEFAULT_LOG_DIR})")
+    parser.add_argument("--realtime", action="store_true", help="pace the run by the wall clock")
+    parser.add_argument("--viewer", action="store_true",
+                        help="also stream to a live rerun viewer (spawned, or the one already running)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="stop after S simulated seconds of tracking (default: the whole scenario)")
+    parser.set_defaults(func=run)
+
+
+class _Pacer:
+    """Sleeps so that simulated time advances no faster than the wall clock (--realtime)."""
+
+    def __init__(self) -> None:
+        self._origin: tuple[float, float] | None = None
+
+    def __call__(self, t: float) -> None:
+        now = time.monotonic()
+        if self._origin is None:
+            self._origin = (now, t)
+            return
+        ahead = (t - self._origin[1]) - (now - self._origin[0])
+        if ahead > 0:
+            time.sleep(ahead)
+
+
+def _stream_to_viewer(recorder: Any) -> None:
+    """Tee the recorder's stream to a live viewer as well as its file.
+
+    bridge.recorder.Recorder has no option for a second sink, so this replaces its stream's sinks
+    (file + gRPC) right after construction, before anything but the recording's name and properties
+    was logged, and sends those again. (Proposed: a `viewer_url` argument on Recorder.)
+    """
+    import rerun as rr
+
+    from bridge.recorder import blueprint
+
+    rr.spawn(connect=False)
+    stream = recorder._rec  # private: see the docstring
+    stream.set_sinks(rr.FileSink(recorder.path), rr.GrpcSink(), default_blueprint=blueprint())
+    stream.send_recording_name(recorder.path.stem)
+    recorder._send_properties()
+
+
+def _table(rows: list[tuple[str, str]]) -> str:
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo and print its table and recording."""
+    from vtrack.strategies import STRATEGY_NAMES
+
+    from sim.scenarios import SCENARIO_NAMES, scenario
+
+    try:
+        if args.scenario not in SCENARIO_NAMES:
+            scenario(args.scenario)  # raises, listing the valid names
+        if args.controller not in STRATEGY_NAMES:
+            raise VtrackError(f"unknown controller {args.controller!r}; valid controllers: "
+                              f"{', '.join(STRATEGY_NAMES)}")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise VtrackError(f"--duration must be > 0 seconds, got {args.duration}")
+    except VtrackError as exc:
+        print(f"vtrack demo: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _demo(args)
+    except (VtrackError, OSError) as exc:
+        print(f"vtrack demo: {exc}", file=sys.stderr)
+        return 1
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from bridge.config import default_config
+    from bridge.recorder import Recorder, recording_path
+    from sim.scenarios import scenario
+    from vtrack.cli.benchrun import RunSpec, calibrate, record_of, run_lockstep
+
+    started = time.perf_counter()
+    sc = scenario(args.scenario)
+    trajectory = sc.trajectory()
+    print(f"vtrack demo: {sc.name}: {sc.description}; controller {args.controller}, seed {args.seed}")
+    fixed = None
+    if args.controller == "fixed":
+        robot, cycles = calibrate()
+        fixed = (robot.x, robot.y, robot.tread)
+        print(f"fixed controller: x_o' = {robot.x:+.4f} m, y_o' = {robot.y:+.4f} m, T' = {robot.tread:.4f} m "
+              f"(identified from {cycles} cycles of a calibration run on concrete)")
+    vehicle_id = default_config().vehicle_id
+    args.log_dir.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(recording_path(args.log_dir, vehicle_id), vehicle_id=vehicle_id,
+                        strategy=args.controller)
+    if args.viewer:
+        _stream_to_viewer(recorder)
+    spec = RunSpec(sc.name, args.controller, args.seed, fixed, max_time=args.duration)
+    total = min(trajectory.duration, args.duration or math.inf)
+    bar = tqdm(total=round(total, 1), unit="s", desc="tracking", file=sys.stderr, dynamic_ncols=True,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}]")
+
+    def progress(t: float, _fraction: float) -> None:
+        bar.n = round(min(max(t, 0.0), total), 1)
+        bar.refresh()
+
+    run_started = time.perf_counter()
+    try:
+        result, problems, start = run_lockstep(spec, recorder=recorder, progress=progress,
+                                               pace=_Pacer() if args.realtime else None)
+    finally:
+        bar.close()
+        recorder.close()
+    wall = time.perf_counter() - run_started
+    record = record_of(spec, result, problems, start, wall)
+    print()
+    print(_table(_rows(record, result.sim_time_s, wall, time.perf_counter() - started)))
+    if recorder.failed:
+        print(f"\nrecording failed: {recorder.failed}")
+    else:
+        print(f"\nrecording: {recorder.path}")
+        print(f"open it:   vtrack review {recorder.path}")
+    return 1 if record["error"] else 0
+
+
+def _rows(record: dict[str, Any], sim_time: float, wall: float, total_wall: float) -> list[tuple[str, str]]:
+    def cm(key: str) -> str:
+        value = record[key]
+        return "n/a" if value is None else f"{value * 100:.2f} cm"
+
+    heading = record["heading_rms_rad"]
+    finished = record["finished_after_s"]
+    faults = record["faults"]
+    return [
+        ("RMS position error", cm("rms_m") + "  (true vehicle centre vs desired, same time)"),
+        ("max position error", cm("max_m")),
+        ("RMS heading error", "n/a" if heading is None else f"{math.degrees(heading):.2f} deg"),
+        ("time", (f"FINISHED after {finished:.2f} s" if finished is not None
+                  else f"not finished ({record['final_state']})")
+         + f"; {sim_time:.1f} s simulated in {wall:.1f} s ({sim_time / wall:.0f} x real time), "
+           f"{total_wall:.1f} s in all"),
+        ("faults", "none" if not faults else "; ".join(faults)),
+        ("result", "completed" if record["completed"]
+         else f"FAILED: {record['error']}" if record["error"] else "not finished within the time limit"),
+    ]

@@ -1,0 +1,204 @@
+"""The ground station's zenoh client: one session per command, the vehicles' key expressions, replies.
+
+The vehicle service's API (docs/bridge.md) lives under `vtrack/<vehicle-id>/`: `trajectory` and
+`command` (queryables, JSON in and out), `status` (published on change and answered on a get),
+`telemetry` (JSON, ~20 Hz) and the liveliness token `alive`. Without --zenoh-config the client
+connects to tcp/127.0.0.1:7447, where a vehicle service on the same computer listens by default.
+Samples reach us on zenoh's threads: the callbacks only queue the bytes, the command decodes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import queue
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import zenoh
+
+from vtrack.cli.errors import EXIT_ERROR, EXIT_UNREACHABLE, CliError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_VEHICLE = "crawler1"
+DEFAULT_TIMEOUT_S = 5.0
+_VEHICLE_ID = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def add_network_options(parser: argparse.ArgumentParser, *, vehicle: bool = True) -> None:
+    """The options every networked subcommand shares."""
+    if vehicle:
+        parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="ID",
+                            help=f"vehicle id (default: {DEFAULT_VEHICLE})")
+    parser.add_argument("--zenoh-config", metavar="FILE",
+                        help="zenoh JSON5 client configuration (e.g. deploy/zenoh-ground.json5); "
+                        f"default: a client of {DEFAULT_ENDPOINT}, multicast scouting off")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="zenoh endpoint to connect to, replacing the configuration's (repeatable)")
+    parser.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT_S, metavar="S",
+                        help=f"how long to wait for a reply or for telemetry (default: {DEFAULT_TIMEOUT_S:g} s)")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def check_vehicle_id(vehicle_id: str) -> str:
+    """A vehicle id is one zenoh key chunk: letters, digits, '-' and '_'."""
+    if not _VEHICLE_ID.fullmatch(vehicle_id):
+        raise CliError(f"bad vehicle id {vehicle_id!r}: use letters, digits, '-' and '_' only", EXIT_ERROR)
+    return vehicle_id
+
+
+def short_error(exc: BaseException) -> str:
+    """zenoh's error text without the Rust source location it ends with."""
+    return str(exc).split(" at /", 1)[0].strip()
+
+
+def load_config_file(path: str) -> zenoh.Config:
+    """A zenoh JSON5 configuration file, or a CliError saying why it cannot be used."""
+    if not Path(path).is_file():
+        raise CliError(f"zenoh configuration {path!r} does not exist", EXIT_ERROR)
+    try:
+        return zenoh.Config.from_file(path)
+    except (zenoh.ZError, ValueError, OSError) as exc:
+        raise CliError(f"zenoh configuration {path!r} is invalid: {short_error(exc)}", EXIT_ERROR) from None
+
+
+def client_config(path: str | None, connect: Sequence[str] | None) -> zenoh.Config:
+    """The zenoh configuration of the file at `path` (or the loopback default), endpoints replaced."""
+    if path is None:
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+    else:
+        config = load_config_file(path)
+    if connect:
+        try:
+            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        except (zenoh.ZError, ValueError) as exc:
+            raise CliError(f"bad --connect endpoint {connect!r}: {short_error(exc)}", EXIT_ERROR) from None
+    return config
+
+
+def endpoints(config: zenoh.Config, kind: str = "connect") -> str:
+    """The configuration's `connect` or `listen` endpoints, for messages."""
+    try:
+        found = json.loads(config.get_json(f"{kind}/endpoints"))
+    except (zenoh.ZError, ValueError):
+        return f"the configured {kind} endpoints"
+    if isinstance(found, dict):  # per-mode endpoints
+        found = [e for values in found.values() for e in values]
+    return ", ".join(map(str, found)) or "no endpoint"
+
+
+def vehicle_key(vehicle_id: str, leaf: str) -> str:
+    """`vtrack/<vehicle-id>/<leaf>`."""
+    return f"vtrack/{vehicle_id}/{leaf}"
+
+
+def decode_json(payload: bytes, where: str) -> dict[str, Any]:
+    """A JSON object from a vehicle, or a CliError saying which message was unreadable."""
+    try:
+        data = json.loads(payload)
+    except ValueError as exc:
+        raise CliError(f"unreadable JSON from {where}: {exc}", EXIT_ERROR) from None
+    if not isinstance(data, dict):
+        raise CliError(f"unreadable message from {where}: a JSON object was expected", EXIT_ERROR)
+    return data
+
+
+class Ground:
+    """A client session of the ground station, closed on exit from the `with` block."""
+
+    def __init__(self, config: zenoh.Config, *, timeout: float = DEFAULT_TIMEOUT_S) -> None:
+        self.timeout = timeout
+        self._config = config
+        self._session: zenoh.Session | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Ground:
+        """The session the common options (add_network_options) describe."""
+        return cls(client_config(args.zenoh_config, args.connect), timeout=args.timeout)
+
+    def __enter__(self) -> Ground:
+        try:
+            self._session = zenoh.open(self._config)
+        except zenoh.ZError as exc:
+            raise CliError(f"cannot reach the zenoh router or vehicle at {endpoints(self._config)}: "
+                           f"{short_error(exc)}", EXIT_UNREACHABLE) from None
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The open session (inside the `with` block)."""
+        if self._session is None:
+            raise RuntimeError("Ground used outside its with block")
+        return self._session
+
+    def live_vehicles(self) -> list[str]:
+        """Ids of the vehicles whose liveliness token `vtrack/<id>/alive` is up, sorted."""
+        ids = set()
+        for reply in self.session.liveliness().get("vtrack/*/alive", timeout=self.timeout):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                if len(parts) == 3:
+                    ids.add(parts[1])
+        return sorted(ids)
+
+    def get_all(self, key_expr: str, payload: bytes | None = None) -> list[tuple[str, dict[str, Any]]]:
+        """Every JSON reply to a get on `key_expr`, as (key, object), within the timeout."""
+        replies = []
+        for reply in self.session.get(key_expr, payload=payload, timeout=self.timeout):
+            if reply.ok is not None:
+                key = str(reply.ok.key_expr)
+                replies.append((key, decode_json(reply.ok.payload.to_bytes(), key)))
+            elif reply.err is not None:
+                text = reply.err.payload.to_bytes().decode(errors="replace")
+                replies.append((key_expr, {"accepted": False, "error": f"zenoh error reply: {text}"}))
+        return replies
+
+    def ask(self, vehicle_id: str, leaf: str, payload: bytes | None = None) -> dict[str, Any]:
+        """The vehicle's JSON reply to a get on vtrack/<id>/<leaf>, or a CliError naming who is live."""
+        key = vehicle_key(vehicle_id, leaf)
+        replies = self.get_all(key, payload)
+        if not replies:
+            raise self.no_answer(vehicle_id, key)
+        return replies[0][1]
+
+    def no_answer(self, vehicle_id: str, key: str) -> CliError:
+        """The error for a vehicle that did not answer: absent, or present but not answering us."""
+        live = self.live_vehicles()
+        if vehicle_id in live:
+            return CliError(
+                f"vehicle {vehicle_id} is live but nothing came from {key} within {self.timeout:g} s "
+                "(does this client's identity have access? see docs/security.md)", EXIT_UNREACHABLE)
+        listing = ", ".join(live) if live else "none"
+        return CliError(f"no vehicle {vehicle_id!r} on the zenoh network (live vehicles: {listing})",
+                        EXIT_UNREACHABLE)
+
+    def subscribe(self, key_expr: str, inbox: queue.SimpleQueue[tuple[str, bytes]]) -> zenoh.Subscriber:
+        """Queue (key, payload bytes) of every sample on `key_expr`; undeclared when the session closes."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        return self.session.declare_subscriber(key_expr, on_sample)

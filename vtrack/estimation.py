@@ -1,0 +1,537 @@
+"""State estimation: an extended Kalman filter (filterpy) fusing the crawler's sensors.
+
+Paper Eq. 6 needs the body velocity of the vehicle centre (v_ox, v_oy, omega) and the controller
+needs the pose; no sensor gives either cleanly. State (world frame for the pose, body frame for
+the velocities, REP-103):
+
+    x, y, theta, v_ox, v_oy, omega, b_gyro, b_ax, b_ay, g_x, g_y
+
+b_gyro is the gyro's yaw-rate bias, (b_ax, b_ay) the accelerometer's body-frame bias and
+(g_x, g_y) a world-frame horizontal specific force: gravity on a slope fixed in the world, which
+a body-frame bias could not follow while the vehicle turns.
+
+Why an EKF, not a UKF: every measurement is linear in this state and the only nonlinearity is
+the rotation in the motion model, mild over a 10 ms step; the EKF costs one Jacobian per cycle
+where the UKF would push 23 sigma points through the model, and the cycle budget is 200 us.
+
+Sensors. The accelerometer is the process input (the velocities integrate the measured specific
+force minus the biases, with the Coriolis terms); without fresh accelerometer data the velocities
+follow a random walk instead. The gyro measures omega + b_gyro. The belts give a deliberately loose
+pseudo-measurement of v_ox ((v_l + v_r)/2) and omega ((v_r - v_l)/gauge): tracks slip, so they only
+anchor the filter when nothing better arrives; they are stored for Eq. 6. The ground-speed sensor
+measures (v_ox, v_oy) (quality 0 frames are skipped and do not count as the sensor being alive;
+lower quality inflates the noise). Pose fixes come late: `pose(t, ...)` takes the time the fix refers
+to, the filter compares it with its own estimate at that time (interpolated in a ring buffer,
+shifted by every correction made since) and applies that innovation to the current state (the
+usual delayed-measurement approximation), heading residual wrapped.
+
+Cost. Measurements are queued and fused when `estimate(t)` is called: all samples within one
+`batch_window` share one predict and one stacked update (a sensor's samples in a batch are
+averaged), so a 100 Hz cycle with ~6 frames costs one filterpy predict and one update. Each
+sensor's part of the innovation is Mahalanobis-gated (chi-square at gate_probability) against the
+prior before the update; rejections are counted per sensor.
+
+Out-of-order data: a sample older than the filter time by at most late_tolerance is applied at
+the filter time (no predicting back); older ones are dropped and counted as rejected and late.
+Non-finite samples are rejected and counted; a non-finite time raises NonFiniteError.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.geometry import Pose2D, wrap_angle
+from vtrack.vehicle import DEFAULT_VEHICLE
+
+SENSORS = ("belts", "gyro", "accel", "ground_velocity", "pose")
+"""Sensor names used in EstimatorConfig.required, EstimatorStatus.stale and .rejected."""
+
+STATE = ("x", "y", "theta", "v_ox", "v_oy", "omega", "b_gyro", "b_ax", "b_ay", "g_x", "g_y")
+_X, _Y, _TH, _VX, _VY, _W, _BG, _BAX, _BAY, _GX, _GY = range(len(STATE))
+_N = len(STATE)
+
+# Rows of the measurement matrix, one per scalar the sensors report, and each sensor's rows.
+_ROWS = {"belts": (0, 1), "gyro": (2,), "ground_velocity": (3, 4), "pose": (5, 6, 7)}
+_H_ALL = np.zeros((8, _N))
+for _row, _col in ((0, _VX), (1, _W), (2, _W), (2, _BG), (3, _VX), (4, _VY), (5, _X), (6, _Y), (7, _TH)):
+    _H_ALL[_row, _col] = 1.0
+_ABSOLUTE = ("ground_velocity", "pose")  # sensors whose persistent rejection means the filter is lost
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    """Noise, gates, timeouts and thresholds of StateEstimator (SI units, 1 sigma).
+
+    Defaults match the simulator's documented sensors (sim/sensors.py) with some margin.
+    """
+
+    gauge: float = DEFAULT_VEHICLE.gauge
+    # Measurement noise.
+    belt_speed_std: float = 0.1  # m/s, v_ox from the belts' mean: tracks slip, so loose
+    belt_yaw_rate_std: float = 1.0  # rad/s, omega from the belts over the gauge: T' != gauge, looser
+    gyro_std: float = 0.005  # rad/s per sample
+    ground_velocity_std: float = 0.006  # m/s per axis at quality 100
+    pose_position_std: float = 0.006  # m per axis
+    pose_heading_std: float = 0.006  # rad
+    # Process noise (random-walk intensities).
+    accel_density: float = 3e-3  # m/s^2/sqrt(Hz), accelerometer white noise entering the velocities
+    velocity_walk: float = 0.02  # m/s/sqrt(s), unmodelled with the accelerometer (vibration, lever arm)
+    velocity_walk_no_accel: float = 0.7  # m/s/sqrt(s), without it (constant-velocity model)
+    yaw_rate_walk: float = 3.0  # rad/s/sqrt(s), omega between gyro samples
+    position_walk: float = 0.002  # m/sqrt(s), integration error of the pose
+    heading_walk: float = 0.001  # rad/sqrt(s)
+    gyro_bias_walk: float = 1e-4  # rad/s/sqrt(s)
+    accel_bias_walk: float = 1e-3  # m/s^2/sqrt(s), body frame
+    slope_walk: float = 0.01  # m/s^2/sqrt(s), world-frame gravity on the slope under the vehicle
+    # Initial uncertainty (before the first pose fix the pose is unknown).
+    initial_position_std: float = 10.0
+    initial_heading_std: float = math.pi
+    initial_velocity_std: float = 1.0
+    initial_yaw_rate_std: float = 1.0
+    initial_gyro_bias_std: float = 0.02
+    initial_accel_bias_std: float = 0.2
+    initial_slope_std: float = 2.0  # m/s^2: slopes up to ~12 degrees
+    # Gating and health.
+    gate_probability: float = 0.9999
+    max_consecutive_rejections: int = 25  # of pose or ground-velocity samples: the filter is lost
+    converged_position_std: float = 0.05
+    converged_heading_std: float = 0.05
+    converged_velocity_std: float = 0.05
+    diverged_position_std: float = 100.0
+    diverged_velocity_std: float = 5.0
+    # Timeouts (s) and which sensors must be alive.
+    belts_timeout: float = 0.05
+    gyro_timeout: float = 0.05
+    accel_timeout: float = 0.05
+    ground_velocity_timeout: float = 0.1
+    pose_timeout: float = 0.25
+    required: tuple[str, ...] = ("belts", "gyro", "ground_velocity", "pose")
+    use_accel: bool = True
+    # Timing.
+    batch_window: float = 0.012  # s, samples this close share one predict + update
+    late_tolerance: float = 0.02  # s, older samples than filter time - this are dropped (except pose)
+    pose_history: float = 0.5  # s of past estimates kept for delayed pose fixes
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, float | int):
+                continue
+            if not (math.isfinite(value) and value > 0.0):
+                raise VtrackError(f"estimator parameter {f.name} must be finite and > 0, got {value!r}")
+        if not (0.0 < self.gate_probability < 1.0):
+            raise VtrackError(f"estimator gate_probability must lie in (0, 1), got {self.gate_probability!r}")
+        unknown = [name for name in self.required if name not in SENSORS]
+        if unknown:
+            raise VtrackError(f"unknown required sensor(s) {unknown}; valid: {', '.join(SENSORS)}")
+
+    def timeout(self, sensor: str) -> float:
+        """The timeout of a sensor by name (one of SENSORS)."""
+        return float(getattr(self, f"{sensor}_timeout"))
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorStatus:
+    """Health of the estimate.
+
+    converged: pose and velocity have been seen and the pose, heading and velocity standard
+    deviations are below their thresholds. stale: required sensors silent beyond their timeouts.
+    rejected: samples refused per sensor (gate, non-finite, too late). late: of those, too late.
+    diverged: non-finite state, covariance blown up, or an absolute sensor persistently rejected
+    (sticky until reset).
+    """
+
+    converged: bool
+    stale: tuple[str, ...]
+    rejected: dict[str, int]
+    diverged: bool
+    late: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The estimate at time t: pose (world), body velocity of the centre, latest belt speeds.
+
+    covariance: 6x6 over (x, y, theta, v_ox, v_oy, omega) in that order.
+    """
+
+    t: float
+    pose: Pose2D
+    v_ox: float
+    v_oy: float
+    omega: float
+    v_l: float
+    v_r: float
+    covariance: np.ndarray
+    status: EstimatorStatus
+
+
+class _PlanarEkf(ExtendedKalmanFilter):
+    """filterpy's EKF with the crawler's motion model as predict_x (which also sets F and Q).
+
+    u = (dt, ax, ay) with the mean measured specific force over the step, or (dt,) without it.
+    """
+
+    # Entries of the Jacobian F that depend on the state, in the order predict_x fills them.
+    _POSE_ENTRIES = ((_X, _TH), (_X, _W), (_X, _VX), (_X, _VY), (_Y, _TH), (_Y, _W), (_Y, _VX), (_Y, _VY),
+                     (_TH, _W))
+    _ACCEL_ENTRIES = ((_VX, _TH), (_VX, _VY), (_VX, _W), (_VX, _BAX), (_VX, _GX), (_VX, _GY),
+                      (_VY, _TH), (_VY, _VX), (_VY, _W), (_VY, _BAY), (_VY, _GX), (_VY, _GY))
+
+    def __init__(self, q_accel: np.ndarray, q_no_accel: np.ndarray) -> None:
+        super().__init__(dim_x=_N, dim_z=8)
+        self._unit_q = {True: np.diag(q_accel), False: np.diag(q_no_accel)}
+        self._eye = np.eye(_N)
+        self._flat_pose = [r * _N + c for r, c in self._POSE_ENTRIES]
+        self._flat_all = self._flat_pose + [r * _N + c for r, c in self._ACCEL_ENTRIES]
+
+    def predict_x(self, u: tuple[float, ...] = (0.0,)) -> None:  # type: ignore[override]
+        dt = u[0]
+        px, py, th, vx, vy, w, bg, bax, bay, gx, gy = self.x.tolist()
+        thm = th + 0.5 * w * dt  # heading at mid-step
+        c, s = math.cos(thm), math.sin(thm)
+        a = dt * (-vx * s - vy * c)
+        b = dt * (vx * c - vy * s)
+        entries = [a, 0.5 * dt * a, dt * c, -dt * s, b, 0.5 * dt * b, dt * s, dt * c, dt]
+        F = self._eye.copy()
+        accel = len(u) == 3
+        if accel:
+            ct, st = math.cos(th), math.sin(th)
+            gbx, gby = ct * gx + st * gy, -st * gx + ct * gy  # world-frame slope force in the body frame
+            fx = u[1] - bax - gbx + w * vy  # dv/dt = specific force - biases + Coriolis
+            fy = u[2] - bay - gby - w * vx
+            entries += [-dt * gby, dt * w, dt * vy, -dt, -dt * ct, -dt * st,
+                        dt * gbx, -dt * w, -dt * vx, -dt, dt * st, -dt * ct]
+            F.flat[self._flat_all] = entries
+            vx_new, vy_new = vx + dt * fx, vy + dt * fy
+        else:
+            F.flat[self._flat_pose] = entries
+            vx_new, vy_new = vx, vy
+        self.x = np.array([px + dt * (vx * c - vy * s), py + dt * (vx * s + vy * c),
+                           wrap_angle(th + dt * w), vx_new, vy_new, w, bg, bax, bay, gx, gy])
+        self.F = F
+        self.Q = self._unit_q[accel] * dt
+
+
+class StateEstimator:
+    """EKF over pose, body velocity and sensor biases; see the module docstring for the design."""
+
+    def __init__(self, config: EstimatorConfig | None = None) -> None:
+        cfg = config or EstimatorConfig()
+        self._config = cfg
+        walks = [cfg.position_walk, cfg.position_walk, cfg.heading_walk, 0.0, 0.0, cfg.yaw_rate_walk,
+                 cfg.gyro_bias_walk, cfg.accel_bias_walk, cfg.accel_bias_walk, cfg.slope_walk, cfg.slope_walk]
+        q_accel = np.square(walks)
+        q_accel[[_VX, _VY]] = cfg.accel_density**2 + cfg.velocity_walk**2
+        q_no_accel = q_accel.copy()
+        q_no_accel[[_VX, _VY]] = cfg.velocity_walk_no_accel**2
+        self._ekf = _PlanarEkf(q_accel, q_no_accel)
+        self._gates = {name: float(chi2.ppf(cfg.gate_probability, len(rows))) for name, rows in _ROWS.items()}
+        self._r_belts = np.array([cfg.belt_speed_std**2, cfg.belt_yaw_rate_std**2])
+        self.reset()
+
+    @property
+    def config(self) -> EstimatorConfig:
+        return self._config
+
+    @property
+    def time(self) -> float | None:
+        """The filter's time (None before any input)."""
+        return self._t
+
+    def reset(self, pose: Pose2D | None = None) -> None:
+        """Forget everything; with `pose`, start from it as if a pose fix had just been accepted."""
+        cfg, ekf = self._config, self._ekf
+        ekf.x = np.zeros(_N)
+        stds = [cfg.initial_position_std, cfg.initial_position_std, cfg.initial_heading_std,
+                cfg.initial_velocity_std, cfg.initial_velocity_std, cfg.initial_yaw_rate_std,
+                cfg.initial_gyro_bias_std, cfg.initial_accel_bias_std, cfg.initial_accel_bias_std,
+                cfg.initial_slope_std, cfg.initial_slope_std]
+        ekf.P = np.diag(np.square(stds))
+        if pose is not None:
+            values = (pose.x, pose.y, pose.theta)
+            if not all(math.isfinite(v) for v in values):
+                raise NonFiniteError(f"reset pose must be finite, got {pose!r}")
+            ekf.x[[_X, _Y, _TH]] = values
+            ekf.P[_X, _X] = ekf.P[_Y, _Y] = cfg.pose_position_std**2
+            ekf.P[_TH, _TH] = cfg.pose_heading_std**2
+        self._t: float | None = None
+        self._t_origin: float | None = None
+        self._pending: list[tuple[float, str, tuple[float, ...]]] = []
+        self._last_seen: dict[str, float] = {}
+        self._rejected = dict.fromkeys(SENSORS, 0)
+        self._late = dict.fromkeys(SENSORS, 0)
+        self._consecutive = dict.fromkeys(_ABSOLUTE, 0)
+        self._seen_pose = pose is not None
+        self._seen_velocity = False
+        self._diverged = False
+        self._belts = (0.0, 0.0)
+        self._accel: tuple[float, float, float] | None = None  # (t, ax, ay) of the newest sample
+        # Past estimates (t, x, y, theta) minus the corrections accumulated up to then; see _pose_at.
+        self._history: deque[tuple[float, float, float, float]] = deque()
+        self._correction = [0.0, 0.0, 0.0]
+
+    # -- measurements --------------------------------------------------------------------------
+
+    def belts(self, t: float, v_l: float, v_r: float) -> None:
+        """Measured belt speeds (m/s, forward positive), LEFT first."""
+        self._queue(t, "belts", (v_l, v_r))
+
+    def gyro(self, t: float, rate_x: float, rate_y: float, rate_z: float) -> None:
+        """Body rates (rad/s); the planar filter uses rate_z."""
+        if not (math.isfinite(rate_x) and math.isfinite(rate_y)):
+            self._reject("gyro")
+            return
+        self._queue(t, "gyro", (rate_z,))
+
+    def accel(self, t: float, ax: float, ay: float, az: float) -> None:
+        """Specific force (m/s^2, body frame, gravity included); the planar filter uses ax, ay."""
+        if not math.isfinite(az):
+            self._reject("accel")
+            return
+        self._queue(t, "accel", (ax, ay))
+
+    def ground_velocity(self, t: float, vx: float, vy: float, quality: float) -> None:
+        """Body velocity of the centre over ground (m/s) with quality 0-100 %; quality 0 is skipped."""
+        if not math.isfinite(quality) or quality < 0.0:
+            self._reject("ground_velocity")
+            return
+        if quality == 0.0:
+            return
+        self._queue(t, "ground_velocity", (vx, vy, min(quality, 100.0)))
+
+    def pose(self, t: float, x: float, y: float, theta: float) -> None:
+        """A pose fix of the vehicle centre (world frame) that refers to time t (may be in the past)."""
+        self._queue(t, "pose", (x, y, theta))
+
+    def _reject(self, sensor: str, *, late: bool = False) -> None:
+        self._rejected[sensor] += 1
+        if late:
+            self._late[sensor] += 1
+
+    def _queue(self, t: float, sensor: str, values: tuple[float, ...]) -> None:
+        if not math.isfinite(t):
+            raise NonFiniteError(f"{sensor} sample time must be finite, got {t!r}")
+        if not all(math.isfinite(v) for v in values):
+            self._reject(sensor)
+            return
+        if self._t is None:
+            self._t = self._t_origin = t
+        if sensor == "pose":
+            oldest = self._history[0][0] if self._history else self._t
+            if t < oldest and self._seen_pose:
+                self._reject(sensor, late=True)
+                return
+        elif t < self._t - self._config.late_tolerance:
+            self._reject(sensor, late=True)
+            return
+        # Alive = the sensor delivered a usable sample; its own timestamp says when.
+        if t > self._last_seen.get(sensor, -math.inf):
+            self._last_seen[sensor] = t
+        # Applied no earlier than the filter time (no predicting back); the pose keeps its own t.
+        self._pending.append((max(t, self._t), sensor, (*values, t)))
+
+    # -- estimate ------------------------------------------------------------------------------
+
+    def estimate(self, t: float) -> Estimate:
+        """Fuse everything queued up to t, predict to t and report (never predicts backwards)."""
+        if not math.isfinite(t):
+            raise NonFiniteError(f"estimate time must be finite, got {t!r}")
+        if self._t is None:
+            self._t = self._t_origin = t
+        self._process(t)
+        return self._report(max(t, self._t))
+
+    def _process(self, t: float) -> None:
+        pending = self._pending
+        pending.sort(key=lambda item: item[0])
+        window = self._config.batch_window
+        i, n = 0, len(pending)
+        while i < n and pending[i][0] <= t:
+            t_end = min(pending[i][0] + window, t)
+            j = i
+            while j < n and pending[j][0] <= t_end:
+                j += 1
+            self._step(t_end, pending[i:j])
+            i = j
+        del pending[:i]
+        if self._t is not None and t > self._t:
+            self._step(t, [])
+
+    def _step(self, t_end: float, batch: list[tuple[float, str, tuple[float, ...]]]) -> None:
+        """One predict to t_end (with this batch's accelerometer samples) and one stacked update."""
+        groups: dict[str, list[tuple[float, ...]]] = {}
+        for _, sensor, values in batch:
+            groups.setdefault(sensor, []).append(values)
+        accel = groups.pop("accel", None)
+        if accel:
+            self._accel = (max(v[2] for v in accel), sum(v[0] for v in accel) / len(accel),
+                           sum(v[1] for v in accel) / len(accel))
+        assert self._t is not None
+        dt = t_end - self._t
+        if dt > 0.0:
+            u: tuple[float, ...] = (dt,)
+            cfg = self._config
+            if cfg.use_accel and self._accel is not None and t_end - self._accel[0] <= cfg.accel_timeout:
+                u = (dt, self._accel[1], self._accel[2])
+            self._ekf.predict(u)
+            self._t = t_end
+        if groups:
+            self._update(groups)
+        self._record()
+
+    def _update(self, groups: dict[str, list[tuple[float, ...]]]) -> None:
+        cfg, ekf = self._config, self._ekf
+        x = ekf.x
+        sensors: list[str] = []
+        rows: list[int] = []
+        innovation: list[float] = []
+        variance: list[float] = []
+        for sensor, samples in groups.items():
+            n = len(samples)
+            if sensor == "belts":
+                self._belts = (samples[-1][0], samples[-1][1])
+                v = sum(s[0] + s[1] for s in samples) / (2 * n)
+                w = sum(s[1] - s[0] for s in samples) / (n * cfg.gauge)
+                innovation += [v - x[_VX], w - x[_W]]
+                variance += self._r_belts.tolist()  # slip is systematic: averaging does not help
+            elif sensor == "gyro":
+                innovation.append(sum(s[0] for s in samples) / n - x[_W] - x[_BG])
+                variance.append(cfg.gyro_std**2 / n)
+            elif sensor == "ground_velocity":
+                weights = [s[2] / 100.0 for s in samples]  # inverse-variance weights from the quality
+                total = sum(weights)
+                vx = sum(wt * s[0] for wt, s in zip(weights, samples, strict=True)) / total
+                vy = sum(wt * s[1] for wt, s in zip(weights, samples, strict=True)) / total
+                innovation += [vx - x[_VX], vy - x[_VY]]
+                variance += [cfg.ground_velocity_std**2 / total] * 2
+            else:  # pose: compared with the estimate at the time it refers to
+                ex = ey = eth = 0.0
+                for s in samples:
+                    px, py, pth = self._pose_at(s[3])
+                    ex, ey, eth = ex + s[0] - px, ey + s[1] - py, eth + wrap_angle(s[2] - pth)
+                innovation += [ex / n, ey / n, eth / n]
+                variance += [cfg.pose_position_std**2 / n] * 2 + [cfg.pose_heading_std**2 / n]
+            sensors.append(sensor)
+            rows += _ROWS[sensor]
+        H = _H_ALL[rows]
+        y = np.array(innovation)
+        S = H @ ekf.P @ H.T + np.diag(variance)
+        keep: list[int] = []
+        start = 0
+        for sensor in sensors:
+            size = len(_ROWS[sensor])
+            block = slice(start, start + size)
+            if _mahalanobis2(y[block], S[block, block]) <= self._gates[sensor]:
+                keep += range(start, start + size)
+                self._accepted(sensor)
+            else:
+                self._reject(sensor)
+                if sensor in self._consecutive:
+                    self._consecutive[sensor] += 1
+                    if self._consecutive[sensor] >= cfg.max_consecutive_rejections:
+                        self._diverged = True
+            start += size
+        if not keep:
+            return
+        Hk, yk = H[keep], y[keep]
+        R = np.diag(np.array(variance)[keep])
+        prior_x, prior_P = ekf.x.copy(), ekf.P.copy()
+        ekf.update(Hk @ prior_x + yk, HJacobian=lambda _x: Hk, Hx=lambda state: Hk @ state, R=R)
+        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
+            ekf.x, ekf.P = prior_x, prior_P
+            self._diverged = True
+            return
+        delta = ekf.x[:3] - prior_x[:3]
+        corr = self._correction
+        corr[0] += delta[0]
+        corr[1] += delta[1]
+        corr[2] += wrap_angle(delta[2])
+        ekf.x[_TH] = wrap_angle(ekf.x[_TH])
+
+    def _accepted(self, sensor: str) -> None:
+        if sensor in self._consecutive:
+            self._consecutive[sensor] = 0
+        if sensor == "pose":
+            self._seen_pose = True
+        elif sensor == "ground_velocity" or (sensor == "belts" and "ground_velocity" not in self._config.required):
+            self._seen_velocity = True
+
+    def _record(self) -> None:
+        """Append the current estimate to the pose history (minus the corrections so far)."""
+        assert self._t is not None
+        x, corr, history = self._ekf.x, self._correction, self._history
+        history.append((self._t, x[_X] - corr[0], x[_Y] - corr[1], x[_TH] - corr[2]))
+        horizon = self._t - self._config.pose_history
+        while len(history) > 2 and history[1][0] <= horizon:
+            history.popleft()
+
+    def _pose_at(self, t: float) -> tuple[float, float, float]:
+        """What the filter now believes the pose was at t: the estimate then plus every correction since.
+
+        Linear interpolation in the history; before it (only for the very first fix) its oldest entry.
+        """
+        history, corr = self._history, self._correction
+        if not history or t >= history[-1][0]:
+            x = self._ekf.x
+            return x[_X], x[_Y], x[_TH]
+        later = history[-1]
+        for earlier in reversed(history):
+            if earlier[0] <= t:
+                break
+            later = earlier
+        else:
+            earlier = history[0]
+        span = later[0] - earlier[0]
+        f = 0.0 if span <= 0.0 else (t - earlier[0]) / span
+        return (earlier[1] + f * (later[1] - earlier[1]) + corr[0],
+                earlier[2] + f * (later[2] - earlier[2]) + corr[1],
+                earlier[3] + f * wrap_angle(later[3] - earlier[3]) + corr[2])
+
+    # -- report --------------------------------------------------------------------------------
+
+    def _report(self, t: float) -> Estimate:
+        cfg, ekf = self._config, self._ekf
+        x, P = ekf.x, ekf.P
+        position_var = max(P[_X, _X], P[_Y, _Y])
+        velocity_var = max(P[_VX, _VX], P[_VY, _VY])
+        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)))
+        if not finite or position_var > cfg.diverged_position_std**2 or velocity_var > cfg.diverged_velocity_std**2:
+            self._diverged = True
+        origin = self._t_origin if self._t_origin is not None else t
+        stale = tuple(name for name in cfg.required
+                      if t - self._last_seen.get(name, origin) > cfg.timeout(name))
+        converged = bool(self._seen_pose and self._seen_velocity and not self._diverged
+                     and position_var <= cfg.converged_position_std**2
+                     and P[_TH, _TH] <= cfg.converged_heading_std**2
+                     and velocity_var <= cfg.converged_velocity_std**2)
+        status = EstimatorStatus(converged, stale, dict(self._rejected), self._diverged, dict(self._late))
+        if not finite:  # unreachable in practice (updates are reverted), but never hand NaN out
+            return Estimate(t, Pose2D(0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self._belts[0], self._belts[1],
+                            np.full((6, 6), np.inf), status)
+        return Estimate(t, Pose2D(float(x[_X]), float(x[_Y]), wrap_angle(float(x[_TH]))),
+                        float(x[_VX]), float(x[_VY]), float(x[_W]), self._belts[0], self._belts[1],
+                        P[:6, :6].copy(), status)
+
+
+def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> float:
+    """y^T S^-1 y for the 1-3 dimensional innovation of one sensor (closed form below 3)."""
+    if len(y) == 1:
+        return float(y[0] * y[0] / S[0, 0])
+    if len(y) == 2:
+        a, b, c = S[0, 0], S[0, 1], S[1, 1]
+        det = a * c - b * b
+        if det <= 0.0:
+            return math.inf
+        return float((c * y[0] * y[0] - 2.0 * b * y[0] * y[1] + a * y[1] * y[1]) / det)
+    try:
+        return float(y @ np.linalg.solve(S, y))
+    except np.linalg.LinAlgError:
+        return math.inf
