@@ -5,6 +5,10 @@ Each control period: the simulator runs to the cycle time and its frames cross t
 loop reads, updates and writes at that time; its frames cross back to the simulated firmware. No wall
 clock anywhere: a run is deterministic under the simulator's seed. The "oracle" strategy is handed the
 true virtual robot (paper Eq. 6 applied to the simulator's true motion) every cycle.
+
+transport="direct" hands the very same can.Message frames over without the virtual bus, which only
+copies them (python-can deep-copies every frame it delivers: ~10 us each, ~100 us per cycle here).
+The frames, their decoding and the results are identical; use it where speed matters (benchmarks).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from vtrack.strategies import make_strategy
 log = logging.getLogger(__name__)
 
 _END_STATES = (BridgeState.FINISHED, BridgeState.STOPPED, BridgeState.FAULT)
+TRANSPORTS = ("virtual", "direct")
 
 
 @dataclass(frozen=True)
@@ -87,7 +92,10 @@ class Lockstep:
         *,
         fixed_robot: VirtualRobot | None = None,
         recorder: Recorder | None = None,
+        transport: str = "virtual",
     ) -> None:
+        if transport not in TRANSPORTS:
+            raise VtrackError(f"unknown lockstep transport {transport!r}; valid: {', '.join(TRANSPORTS)}")
         self.config = bridge_config or default_config()
         self.sim = Simulator(sim_config)
         name = strategy_name or self.config.strategy
@@ -99,9 +107,11 @@ class Lockstep:
         self.period = self.config.period_s
         self.t = 0.0
         self._k = 0
-        channel = f"vtrack-lockstep-{uuid.uuid4().hex}"
-        self._sim_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        self._loop_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        self._buses: tuple[can.BusABC, can.BusABC] | None = None
+        if transport == "virtual":
+            channel = f"vtrack-lockstep-{uuid.uuid4().hex}"
+            self._buses = (can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
+                           can.Bus(interface="virtual", channel=channel, preserve_timestamps=True))
         self._records: list[CycleRecord] = []
         self._truth: list[tuple[float, float, float]] = []
         self._tracked: list[bool] = []
@@ -126,20 +136,28 @@ class Lockstep:
         """One control period: simulate to the next cycle time, read, update, write, deliver."""
         self._k += 1
         self.t = now = self._k * self.period
-        for frame in self.sim.run_until(now):
-            self._sim_bus.send(frame)
-        received = []
-        while (msg := self._loop_bus.recv(0.0)) is not None:
-            received.append((msg.timestamp, msg))
+        frames = self.sim.run_until(now)
         if self._oracle is not None:
             self._feed_oracle()
         loop = self.loop
-        loop.read(received)
-        loop.update(now)
-        for frame in loop.write(now):
-            self._loop_bus.send(frame)
-        while (msg := self._sim_bus.recv(0.0)) is not None:
-            self.sim.receive(msg)
+        if self._buses is None:
+            loop.read([(frame.timestamp, frame) for frame in frames])
+            loop.update(now)
+            for frame in loop.write(now):
+                self.sim.receive(frame)
+        else:
+            sim_bus, loop_bus = self._buses
+            for frame in frames:
+                sim_bus.send(frame)
+            received = []
+            while (msg := loop_bus.recv(0.0)) is not None:
+                received.append((msg.timestamp, msg))
+            loop.read(received)
+            loop.update(now)
+            for frame in loop.write(now):
+                loop_bus.send(frame)
+            while (msg := sim_bus.recv(0.0)) is not None:
+                self.sim.receive(msg)
         record = loop.last_cycle
         assert record is not None
         truth = self.sim.truth()
@@ -156,9 +174,8 @@ class Lockstep:
             robot = virtual_robot(m.v_ox, m.v_oy, m.omega, m.v_r, m.v_l)
         except UnobservableError:
             return  # not turning: the oracle keeps its last truth
-        if robot.tread > 0.0:
-            assert self._oracle is not None
-            self._oracle(robot)
+        assert self._oracle is not None
+        self._oracle(robot)  # the oracle clips it to the bounds the estimating sources use
 
     def _collect(self) -> None:
         events, paths = self.loop.drain_events()
@@ -174,19 +191,21 @@ class Lockstep:
 
     def run(self, max_time: float, progress: Callable[[float, float], None] | None = None,
             *, settle_s: float = 0.0) -> LockstepResult:
-        """Step until FINISHED, STOPPED or FAULT (plus `settle_s`), or until `max_time` (s of sim time).
+        """Step until the loop enters FINISHED, STOPPED or FAULT (then `settle_s` more), or to `max_time`.
 
+        A run begun in one of those states goes on to `max_time` (s of simulation time).
         `progress(t, fraction)` is called about ten times per simulated second.
         """
         started = time.perf_counter()
         t_begin = self.t
+        changes = self.loop.state_changes
         end_at: float | None = None
         every = max(1, round(0.1 / self.period))
         while self.t < max_time - 1e-9:
             self.step()
             if progress is not None and self._k % every == 0:
                 progress(self.t, self.loop.progress)
-            if end_at is None and self.loop.trajectory is not None and self.loop.state in _END_STATES:
+            if end_at is None and self.loop.state_changes != changes and self.loop.state in _END_STATES:
                 end_at = self.t + settle_s
             if end_at is not None and self.t >= end_at - 1e-9:
                 break
@@ -194,8 +213,10 @@ class Lockstep:
 
     def close(self) -> None:
         """Release the virtual buses."""
-        self._sim_bus.shutdown()
-        self._loop_bus.shutdown()
+        if self._buses is not None:
+            for bus in self._buses:
+                bus.shutdown()
+            self._buses = None
 
     def __enter__(self) -> Lockstep:
         return self

@@ -104,6 +104,7 @@ class ControlLoop:
         self.strategy = strategy
         s = config.sensors
         self.estimator = StateEstimator(EstimatorConfig(
+            gauge=vehicle.gauge,
             belts_timeout=s.belts_timeout_s,
             gyro_timeout=s.gyro_timeout_s,
             ground_velocity_timeout=s.ground_velocity_timeout_s,

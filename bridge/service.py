@@ -85,7 +85,8 @@ class Service:
             return future.result(timeout=self.config.zenoh.reply_timeout_s)
         except concurrent.futures.TimeoutError:
             future.cancel()
-            return {"accepted": False, "error": "the control loop did not answer in time; nothing was changed"}
+            return {"accepted": False,
+                    "error": "the control loop did not answer in time; nothing was changed"}
 
     def _serve_requests(self, now: float) -> None:
         while True:
@@ -111,8 +112,8 @@ class Service:
         if self._log_dir is not None:
             self._log_dir.mkdir(parents=True, exist_ok=True)
             path = recording_path(self._log_dir, self.config.vehicle_id)
-            self.recorder = Recorder(path, vehicle_id=self.config.vehicle_id, strategy=self.loop.strategy.name,
-                                     batch_s=self.config.log.batch_s)
+            self.recorder = Recorder(path, vehicle_id=self.config.vehicle_id,
+                                     strategy=self.loop.strategy.name, batch_s=self.config.log.batch_s)
             log.info("recording to %s", path)
         zenoh_up = self.api.start(wait_s=2.0)
         self.notifier.ready(self._status_line(zenoh_up))

@@ -109,7 +109,8 @@ class _Inbox(can.Listener):
 
     def on_error(self, exc: Exception) -> None:
         self.errors += 1
-        log.warning("CAN receive error: %s", exc)
+        if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
+            log.warning("CAN receive error (%d so far): %s", self.errors, exc)
 
 
 def _run(sim: Simulator, bus: can.BusABC, inbox: _Inbox, stop: threading.Event, writer: TruthWriter | None,

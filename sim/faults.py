@@ -5,8 +5,8 @@ Frame faults (applied to every frame the simulator sends, by sensor and time win
 - `Corrupt(fraction, ...)`: that fraction of frames gets one random payload bit flipped (the CRC'd
   messages then fail their CRC at the receiver; the others carry a wrong value, as a faulty gateway
   would pass on).
-- `RandomFrames(rate_hz, ...)`: extra frames with random 11-bit IDs (half of them the contract's),
-  random length and payload, at that mean rate.
+- `RandomFrames(rate_hz, ...)`: extra frames with random 11-bit IDs (half of them the crawler's own
+  contract IDs, never the vehicle computer's), random length and payload, at that mean rate.
 - `Delay(delay, ...)`: the frames arrive `delay` seconds late (timestamp and order follow).
 Firmware faults: `EStop(start, end)` (state ESTOP, braking, fault bit ESTOP_BUTTON) and
 `MotorFault(side, start, end)` (state FAULT, that drive unpowered, the other braking).
@@ -190,7 +190,8 @@ class FaultInjector:
         self._firmware_faults: list[EStop | MotorFault] = []
         self._held: list[can.Message] = []  # delayed frames, not yet due
         self._random_until = 0.0
-        self._ids = [MESSAGE_IDS[cls] for cls in MESSAGE_TYPES]
+        self._ids = [MESSAGE_IDS[cls] for cls in _CRAWLER_MESSAGES]
+        self._vehicle_computer_ids = {MESSAGE_IDS[cls] for cls in MESSAGE_TYPES} - set(self._ids)
         for fault in faults:
             self.add(fault)
 
@@ -256,6 +257,8 @@ class FaultInjector:
             for _ in range(int(self._rng.poisson(f.rate_hz * (hi - lo)))):
                 rng = self._rng
                 can_id = int(rng.choice(self._ids)) if rng.random() < 0.5 else int(rng.integers(0x800))
+                if can_id in self._vehicle_computer_ids:  # the crawler does not impersonate the bridge
+                    can_id = self._ids[0]
                 data = rng.integers(256, size=int(rng.integers(9)), dtype=np.uint8).tobytes()
                 frames.append(can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
                                           timestamp=float(rng.uniform(lo, hi))))

@@ -1,24 +1,27 @@
 """Planar 3-DoF skid-steer dynamics with shear-displacement track-ground contact (numba core).
 
-The model (docs/sim.md has the derivation):
+The model (docs/sim.md has the equations and the parameter sources):
 - Each track's contact patch is cut into `n` elements along its length at y = +-gauge/2. Normal load
-  per track from the weight on a lateral slope (lateral load transfer with the CoG height); along the
-  track a linear pressure distribution whose centroid is the CoG offset plus the slope's longitudinal
-  load transfer (clipped to a triangle when it would go negative).
+  per track from the weight on the lateral slope (lateral load transfer with the CoG height); along
+  the track a linear pressure distribution whose centroid is the CoG offset plus the slope's
+  longitudinal load transfer (a triangle where the linear one would go negative).
 - Slip velocity of the belt at element (x_i, y_k) relative to the ground, body frame:
-  s = (v_x - w y_k - v_b, v_y + w x_i).  The belt point entered the contact at the front (v_b > 0)
-  or the rear (v_b < 0) and has been in contact for T_i = distance / |v_b| (|v_b| floored at
-  `v_floor`, blended between both entry ends below it); its shear displacement is the integral of the
-  slip velocity over that time (quasi-steady, Wong & Chiang 2001):
-  j_x = s_x T_i,  j_y = v_y T_i + w X_i  with X_i = integral of x over the contact time.
-- Shear stress opposes j: tau = (c + p mu) (1 - exp(-|j|/K)) (Janosi-Hanamoto; c = 0 on firm ground).
+  s = (v_x - w y_k - v_b, v_y + w x_i). A belt point enters the contact at the front (v_b > 0) or the
+  rear (v_b < 0) and moves along it at |v_b| (floored at `v_floor`, both entry ends blended below it).
+  Along its path (quasi-steady, Wong & Chiang 2001) it accumulates the shear displacement j (the
+  integral of s over its contact time, carried in the ground frame) and mobilises the shear strength
+  tau_max = c + p mu by the exponential shear curve, integrated in its differential form so that it is
+  exactly tau = tau_max (1 - exp(-|j|/K)) (Janosi-Hanamoto; Wong) while the slip direction is constant
+  and the stress follows the sliding direction where that turns. c = 0 on firm ground.
 - Motion resistance -f_rr N_k tanh(v_track / v_eps) per track; gravity on the slope.
-- Newton-Euler about the vehicle centre O with the CoG at (cog_offset, 0): mass matrix coupling v_y
-  and w. Each belt is a state: reflected drive mass m_d, motor force from a PI speed loop (force
-  limit) on a first-order-lagged setpoint, minus the ground's shear reaction and drive friction.
+- Newton-Euler about the vehicle centre O with the CoG at (cog_offset, 0): the mass matrix couples
+  v_y and w. Each belt speed is a state: reflected drive mass m_d, motor force from a PI speed loop
+  (force limit) on a first-order-lagged, rate-limited setpoint, minus the ground's shear reaction and
+  drive friction.
 - Stiffness: with K ~ 1 cm the shear force is stiff in the slip velocity (time constants far below
-  1 ms). Each substep is linearly implicit (Rosenbrock-Euler with the secant Jacobian of the shear
-  curve), which cannot overshoot zero slip, so standstill is exact and straight driving has no chatter.
+  1 ms). Each substep is linearly implicit, (M - h J) dq = h Q, with a Jacobian built so the step
+  can neither jump through zero slip (secant stiffness while |j| shrinks: no chatter, exact
+  standstill) nor overshoot the ground's strength (tangent stiffness while |j| grows).
 """
 
 from __future__ import annotations

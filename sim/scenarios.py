@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from sim.errors import SimConfigError
-from sim.ground import GroundMap, Region, ground_preset
+from sim.ground import GroundMap
 from vtrack import paths
 from vtrack.trajectory import Trajectory, TrajectoryLimits
 from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
@@ -50,14 +50,6 @@ def _square() -> Trajectory:
 
 def _slope_line() -> Trajectory:
     return paths.line(3.0, SPEED)
-
-
-def _s_curve_grounds() -> GroundMap:
-    """Concrete, then sand, then grass, in bands across the S-curve's 3 m run along x."""
-    return GroundMap(ground_preset("concrete"), (
-        Region.box(ground_preset("dry_sand"), 1.0, -5.0, 2.0, 5.0, name="sand"),
-        Region.box(ground_preset("grass"), 2.0, -5.0, 50.0, 5.0, name="grass"),
-    ))
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +99,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("figure-eight", "a 2 m figure-eight at 0.3 m/s on dry sand, CoG 0.03 m forward",
                  _figure_eight, ground="dry_sand", cog_offset=0.03),
         Scenario("s-curve", "a 1 m lane change over 3 m at 0.3 m/s across concrete, sand and grass",
-                 _s_curve, make_ground_map=_s_curve_grounds),
+                 _s_curve, make_ground_map=lambda: GroundMap.load("concrete_sand_grass")),
         Scenario("square", "a 1.5 m waypoint square at 0.4 m/s, 0.2 m corner radius, on packed dirt",
                  _square, ground="packed_dirt"),
         Scenario("slope", "a 3 m straight run at 0.3 m/s across a 10 deg lateral slope of grass",

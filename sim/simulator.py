@@ -112,10 +112,11 @@ class Simulator:
         self._rate = int(config.physics_rate_hz)
         sensor_seed, fault_seed = np.random.SeedSequence(config.seed).spawn(2)
         self._latency = round(config.noise.pose_latency * self._rate)
-        self.physics = physics = Physics(vehicle, config.drive, config.contact, cog_height=config.cog_height,
-                               slope_rad=math.radians(config.slope_deg), dt=1.0 / self._rate,
-                               substeps=config.substeps, x0=config.x0, y0=config.y0, theta0=config.theta0,
-                               ring_size=self._latency + 512)
+        physics = Physics(vehicle, config.drive, config.contact, cog_height=config.cog_height,
+                          slope_rad=math.radians(config.slope_deg), dt=1.0 / self._rate,
+                          substeps=config.substeps, x0=config.x0, y0=config.y0, theta0=config.theta0,
+                          ring_size=self._latency + 512)
+        self.physics = physics
         self.firmware = Firmware(vehicle, config.firmware)
         self.sensors = Sensors(config.noise, np.random.default_rng(sensor_seed),
                                ticks_per_metre=vehicle.ticks_per_metre,
@@ -127,6 +128,7 @@ class Simulator:
         self._periods = {m: round(self._rate / RATES_HZ[m]) for m in _SENT}
         self._tick = math.gcd(*self._periods.values())
         self._pending: list[can.Message] = []
+        self._event_step: int | None = None  # next step at which firmware or faults change by themselves
         self._set_ground()
         physics.advance(0)  # loads (or compiles) the numba core now, not in the first step
         self._update_firmware(0.0)
@@ -160,7 +162,9 @@ class Simulator:
         rate = self._rate
         while physics.steps < target:
             k = physics.steps
-            nxt = min(target, (k // self._tick + 1) * self._tick, self._next_event_step(k))
+            if self._event_step is None or self._event_step <= k:
+                self._event_step = self._next_event_step(k)
+            nxt = min(target, (k // self._tick + 1) * self._tick, self._event_step)
             self._set_ground()
             cmd = self.firmware.drive_command()
             physics.set_drives(cmd.left, cmd.right, cmd.rate, cmd.left_on, cmd.right_on)
@@ -169,18 +173,22 @@ class Simulator:
             self.firmware.draw((nxt - k) / rate, abs(s[ph.FML] * s[ph.VBL]) + abs(s[ph.FMR] * s[ph.VBR]))
             t = nxt / rate
             changed = self._update_firmware(t)
+            if changed:
+                self._event_step = None
             self._sample(nxt, t, changed, frames)
         return self.faults.apply(frames, t_from, self.t)
 
     def receive(self, msg: can.Message) -> None:
         """A frame from the bus reaches the firmware now; malformed frames are counted, never raised."""
         self.firmware.receive(self.t, msg)
+        self._event_step = None  # an accepted command moves the timeout deadline
         if self._update_firmware(self.t):
             self._pending.append(self._frame(self.firmware.status(), self.t))
 
     def inject(self, fault: Fault) -> None:
         """Add a fault (absolute simulation times; a window that has begun acts from now)."""
         self.faults.add(fault)
+        self._event_step = None
         if self._update_firmware(self.t):
             self._pending.append(self._frame(self.firmware.status(), self.t))
 
@@ -200,7 +208,8 @@ class Simulator:
     # --- internals ------------------------------------------------------------------------------------------
 
     def _next_event_step(self, k: int) -> int:
-        """First step after k at which the firmware's state can change by itself or a fault begins/ends."""
+        """First step after k at which the firmware's state can change by itself or a fault begins/ends
+        (k + a sensor tick when there is none: recomputed then)."""
         times = self.faults.edges()
         deadline = self.firmware.next_deadline()
         if deadline is not None:

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vtrack.errors import NonFiniteError, VtrackError
-from vtrack.metrics import desired_at, position_errors, run_metrics, summarise
+from vtrack.metrics import desired_at, path_errors, position_errors, run_metrics, summarise
 
 DT = 0.01
 
@@ -131,3 +131,16 @@ def test_bad_run_input_is_named() -> None:
         _metrics(np.array([0, 0.01, 0.02, 0.02, 0.03]), zeros, zeros, zeros, zeros, zeros, zeros)
     with pytest.raises(VtrackError, match="at least one sample"):
         _metrics(np.array([]), [], [], [], [], [], [], [], [], [])
+
+
+def test_path_error_is_the_distance_to_the_polyline_whatever_the_timing() -> None:
+    path_x, path_y = np.array([0.0, 1.0, 1.0]), np.array([0.0, 0.0, 1.0])  # an L: east, then north
+    points_x = np.array([0.5, 1.2, 1.03, 2.0, -0.3])
+    points_y = np.array([0.03, 0.5, 0.9, 2.0, -0.4])
+    expected = [0.03, 0.2, 0.03, math.hypot(1.0, 1.0), 0.5]
+    np.testing.assert_allclose(path_errors(points_x, points_y, path_x, path_y, chunk=2), expected, atol=1e-12)
+    _, x, y, _ = _circle(500)
+    lagging = path_errors(x[:-100], y[:-100], x, y)  # on the path, 1 s behind the clock
+    np.testing.assert_allclose(lagging, 0.0, atol=1e-5)
+    assert position_errors(x[:-100], y[:-100], x[100:], y[100:]).min() > 0.29
+    assert path_errors([3.0], [4.0], [0.0], [0.0]).tolist() == [5.0]

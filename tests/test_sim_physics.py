@@ -1,6 +1,6 @@
 """Physical facts of the simulated crawler (issue 4's validation list), checked on the true motion.
 
-Each test drives the whole simulator through MotorCommand frames, as the vehicle service does, and
+The tests drive the whole simulator through MotorCommand frames, as the vehicle service does, and
 looks at the ground truth. The numbers asserted are physics (force balance, the sign and order of
 an effect, literature ranges), not values the model was tuned to; measured figures are printed.
 """
@@ -74,7 +74,8 @@ def test_forward_cog_offset_moves_the_virtual_centre_forward_by_about_the_offset
     centred = steady_robot(cog=0.0)
     forward = steady_robot(cog=offset)
     shift = forward.x - centred.x
-    print(f"x_o' {centred.x:.4f} -> {forward.x:.4f} m with CoG +{offset} m: shift {shift / offset:.2f} x offset")
+    print(f"x_o' {centred.x:.4f} -> {forward.x:.4f} m with CoG +{offset} m: shift {shift / offset:.2f} "
+          "x offset")
     assert 0.5 * offset < shift < 1.5 * offset
 
 
@@ -90,16 +91,19 @@ def test_sand_and_concrete_give_measurably_different_virtual_robots() -> None:
 def test_lateral_slope_makes_the_crawler_drift_sideways_with_no_rotation() -> None:
     sim = make_sim(ground="grass", slope_deg=10.0)
     driver = Driver(sim)
-    for _ in range(600):  # hold heading 0 with a proportional heading controller on the belts
-        truth = sim.truth()
-        dv = 0.5 * GAUGE * (-3.0 * truth.theta)
+    motions = []
+    for _ in range(900):  # hold heading 0 with a proportional heading controller on the belts
+        dv = 0.5 * GAUGE * (-3.0 * sim.truth().theta)
         driver.drive(0.3 - dv, 0.3 + dv, 0.01)
-    m = sim.true_motion()
-    print(f"10 deg slope on grass, heading held: v_x {m.v_ox:.4f} v_y {m.v_oy:.4f} m/s, w {m.omega:.2e} rad/s")
-    assert m.v_oy < -0.002  # sliding downhill (world -y is downhill, heading 0: body -y)
-    assert abs(m.omega) < 1e-4
+        motions.append(sim.true_motion())
+    window = motions[-300:]  # the last 3 s (the mm/s command resolution leaves a tiny limit cycle in w)
+    v_ox, v_oy, omega, v_l, v_r = (float(np.mean([getattr(m, k) for m in window]))
+                                   for k in ("v_ox", "v_oy", "omega", "v_l", "v_r"))
+    print(f"10 deg slope on grass, heading held: v_x {v_ox:.4f} v_y {v_oy:.4f} m/s, w {omega:.1e} rad/s")
+    assert v_oy < -0.002  # sliding downhill (world -y is downhill; heading 0, so body -y)
+    assert abs(omega) < 1e-4
     with pytest.raises(UnobservableError):  # the virtual centre x_o' = -v_oy / w runs off to infinity
-        virtual_robot(m.v_ox, m.v_oy, m.omega, m.v_r, m.v_l)
+        virtual_robot(v_ox, v_oy, omega, v_r, v_l)
 
 
 @pytest.mark.parametrize("ground", ["concrete", "dry_sand"])
@@ -166,6 +170,18 @@ def test_braked_crawler_on_a_slope_holds_within_a_creep() -> None:
     creep = abs(truths[-1].vy)
     print(f"20 deg slope, braked, concrete: creep {creep * 1000:.2f} mm/s")
     assert creep < 0.002
+
+
+@pytest.mark.parametrize("d_eff", [0.0, 0.02, -0.03, 0.05, 0.08, -0.1])
+def test_pressure_distribution_balances_the_cog_moment(d_eff: float) -> None:
+    contact = ph.ContactParams()
+    length = DEFAULT_VEHICLE.track_length
+    xe = (np.arange(contact.elements) + 0.5) * (length / contact.elements) - length / 2
+    weights = np.empty(contact.elements)
+    ph._pressure_weights(xe, length, d_eff, weights)
+    assert weights.min() >= 0.0 and weights.sum() == pytest.approx(1.0)
+    linear = abs(d_eff) <= length / 6 * (1 - 1 / contact.elements)  # the discrete linear range
+    assert float(weights @ xe) == pytest.approx(d_eff, abs=1e-12 if linear else 0.01 * length)
 
 
 def test_every_preset_has_a_citation() -> None:

@@ -71,11 +71,11 @@ def test_prediction_is_continuous_through_ccw_to_cw_switches() -> None:
     robots = np.array([(p.x, p.y, p.tread) for _, p, _, _ in after_start])
     switches = sum(1 for a, b in itertools.pairwise(results) if yaw_rate(a[0]) * yaw_rate(b[0]) < 0)
     assert switches >= 6
-    # One step of the true robot moves < 0.3 mm. Around each switch the prediction holds (x_o', y_o'
-    # while |h| < 0.02, about 0.13 s; T' while |w| < 0.05, 0.33 s) and then catches up with what the
-    # truth did meanwhile (< 1.1 mm, 1.1 mm, 6.7 mm): nothing larger may jump, in particular no flip.
+    # One step of the true robot moves < 0.3 mm. Around each switch the prediction holds while
+    # |w| < 0.05 rad/s (0.33 s) and then catches up with what the truth did meanwhile (< 2.7 mm,
+    # 1.0 mm, 6.7 mm): nothing larger may jump, in particular no flip to the other side.
     assert np.abs(np.diff(sphere, axis=0)).max() < 0.01
-    assert np.all(np.abs(np.diff(robots, axis=0)).max(axis=0) < (2e-3, 2e-3, 8e-3))
+    assert np.all(np.abs(np.diff(robots, axis=0)).max(axis=0) < (3e-3, 2e-3, 8e-3))
     rms, _ = _rms_where_turning(results, 3)
     assert np.all(rms < 1e-4)  # noise-free: within 0.1 mm of the true robot 3 steps ahead
 
@@ -100,16 +100,22 @@ def test_hold_at_standstill_and_when_driving_straight_without_slip() -> None:
     assert predictor.measured == measured
 
 
-def test_tread_is_held_while_not_turning_but_the_centre_follows_lateral_slip() -> None:
-    predictor = SphereArPredictor(PredictorConfig(omega_min=0.05), GAUGE_ROBOT)
+@pytest.mark.parametrize("hold_while_straight", [True, False])
+def test_nearly_straight_motion_holds_the_tread_and_by_default_the_centre(hold_while_straight: bool) -> None:
+    predictor = SphereArPredictor(PredictorConfig(omega_min=0.05, hold_while_straight=hold_while_straight),
+                                  GAUGE_ROBOT)
     for i in range(300):
         predictor.update(motion(i * DT))
-    tread = predictor.predicted.tread
-    # Sliding sideways at w = 0.02 rad/s: T' = (v_r - v_l)/w is not measurable, x_o' = -v_oy/w is large.
+    held = predictor.predicted
+    # Sliding sideways at w = 0.02 rad/s: T' = (v_r - v_l)/w is not measurable; x_o' = -v_oy/w = 1 m
+    # is, but it describes this nearly straight motion, not the next turn.
     for i in range(50):
         robot = predictor.update(Motion(3.0 + i * DT, SPEED, -0.02, 0.02, SPEED - 0.005, SPEED + 0.005))
-    assert robot.tread == tread
-    assert robot.x == pytest.approx(predictor.config.x_bound)  # -v_oy / w = 1 m, clipped
+    assert robot.tread == held.tread
+    if hold_while_straight:
+        assert robot == held
+    else:
+        assert robot.x == pytest.approx(predictor.config.x_bound)  # followed, clipped to the bound
 
 
 def test_reset_returns_to_the_initial_robot() -> None:

@@ -108,58 +108,65 @@ class RecursiveAR:
         self._power = 0.0
         self._P = [[self._initial_variance if i == j else 0.0 for j in range(n)] for i in range(n)]
 
-    def _regressor(self, values: Sequence[float]) -> list[float]:
-        """[y_{k-1}, ..., y_{k-p}(, 1)] from the newest `order` values."""
-        phi = [values[-1 - i] for i in range(self._order)]
-        if self._intercept:
-            phi.append(1.0)
-        return phi
-
     def update(self, y: float) -> None:
         """Add sample y_k and refit the coefficients by one RLS step."""
         if not math.isfinite(y):
             raise NonFiniteError(f"AR sample must be finite, got {y!r}")
-        if len(self._history) >= self._order:
-            self._rls_step(self._regressor(self._history), y)
-        self._history.append(float(y))
+        history = self._history
+        if len(history) >= self._order:
+            phi = [history[-1 - i] for i in range(self._order)]  # y_{k-1}, ..., y_{k-p}
+            if self._intercept:
+                phi.append(1.0)
+            self._rls_step(phi, y)
+        history.append(float(y))
 
     def _rls_step(self, phi: list[float], y: float) -> None:
+        # Explicit loops: for n <= 5 they beat both numpy and generator expressions by several times.
         n, lam, P, theta = self._n, self._forgetting, self._P, self._theta
         # Normalise the equation by the running RMS of the regressor: the coefficients are
         # dimensionless, so this keeps the prior variance and the trace bound meaningful whatever
         # the series' units or size (mrad increments or metres), and stops wind-up on tiny data.
-        power = sum(v * v for v in phi) / n
+        power = 0.0
+        for v in phi:
+            power += v * v
+        power /= n
         self._power = power if self._power == 0.0 else lam * self._power + (1.0 - lam) * power
         if self._power == 0.0:
             return  # an all-zero regressor carries no information
         inv_scale = 1.0 / math.sqrt(self._power)
         phi = [v * inv_scale for v in phi]
         y *= inv_scale
-        Pphi = [sum(P[i][j] * phi[j] for j in range(n)) for i in range(n)]
-        denom = lam + sum(phi[i] * Pphi[i] for i in range(n))
-        error = y - sum(theta[i] * phi[i] for i in range(n))
-        if not (math.isfinite(denom) and denom > 0.0 and math.isfinite(error)):
+        Pphi = []
+        denom, error = lam, y
+        for i in range(n):
+            row, acc = P[i], 0.0
+            for j in range(n):
+                acc += row[j] * phi[j]
+            Pphi.append(acc)
+            denom += phi[i] * acc
+            error -= theta[i] * phi[i]
+        if not (denom > 0.0 and math.isfinite(denom) and math.isfinite(error)):
             self._reset_fit()
             return
-        gain = [v / denom for v in Pphi]
-        new_theta = [theta[i] + gain[i] * error for i in range(n)]
-        # P <- (P - K (P phi)^T) / lambda, computed on the upper triangle and mirrored (symmetric).
+        inv_denom = 1.0 / denom
+        gain = [v * inv_denom for v in Pphi]
+        # P <- (P - K (P phi)^T) / lambda: symmetric, so computed on the upper triangle and mirrored.
+        inv_lam = 1.0 / lam
         new_P = [[0.0] * n for _ in range(n)]
         trace = 0.0
         for i in range(n):
+            row, new_row, g = P[i], new_P[i], gain[i]
             for j in range(i, n):
-                v = (P[i][j] - gain[i] * Pphi[j]) / lam
-                new_P[i][j] = new_P[j][i] = v
-            trace += new_P[i][i]
-        if not (math.isfinite(trace) and all(math.isfinite(a) for a in new_theta)) or min(
-            new_P[i][i] for i in range(n)
-        ) <= 0.0:
-            self._reset_fit()
-            return
+                new_row[j] = new_P[j][i] = (row[j] - g * Pphi[j]) * inv_lam
+            if not new_row[i] > 0.0:  # lost positive definiteness (or NaN): start the fit again
+                self._reset_fit()
+                return
+            trace += new_row[i]
         if trace > self._max_trace:  # covariance wind-up without excitation: bound it
             scale = self._max_trace / trace
             new_P = [[v * scale for v in row] for row in new_P]
-        self._theta, self._P = new_theta, new_P
+        self._theta = [theta[i] + gain[i] * error for i in range(n)]
+        self._P = new_P
 
     def predict(self, k: int = 1) -> float:
         """The k-step-ahead prediction y_{t+k} (k >= 1); see `forecast`."""
@@ -181,13 +188,16 @@ class RecursiveAR:
         lo, hi = min(history), max(history)
         spread = hi - lo
         lo, hi = lo - spread, hi + spread
-        values = list(history)[-self._order :]
-        theta = self._theta
+        order, theta = self._order, self._theta
+        lags = [history[-1 - i] for i in range(order)]  # newest first
+        intercept = theta[order] if self._intercept else 0.0
         out = []
         for _ in range(k):
-            phi = self._regressor(values)
-            prediction = min(hi, max(lo, sum(a * b for a, b in zip(theta, phi, strict=True))))
-            values.append(prediction)
+            prediction = intercept
+            for a, v in zip(theta, lags, strict=False):
+                prediction += a * v
+            prediction = min(hi, max(lo, prediction))
+            lags = [prediction, *lags[:-1]]
             out.append(prediction)
         return out
 

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from filterpy.kalman import update as kalman_update
 from scipy.stats import chi2
 
 from vtrack.errors import NonFiniteError, VtrackError
@@ -234,7 +235,9 @@ class StateEstimator:
         q_no_accel[[_VX, _VY]] = cfg.velocity_walk_no_accel**2
         self._ekf = _PlanarEkf(q_accel, q_no_accel)
         self._gates = {name: float(chi2.ppf(cfg.gate_probability, len(rows))) for name, rows in _ROWS.items()}
-        self._r_belts = np.array([cfg.belt_speed_std**2, cfg.belt_yaw_rate_std**2])
+        self._r_belts = [cfg.belt_speed_std**2, cfg.belt_yaw_rate_std**2]
+        self._timeouts = tuple((name, cfg.timeout(name)) for name in cfg.required)
+        self._ground_required = "ground_velocity" in cfg.required  # else the belts count as velocity
         self.reset()
 
     @property
@@ -319,7 +322,7 @@ class StateEstimator:
     def _queue(self, t: float, sensor: str, values: tuple[float, ...]) -> None:
         if not math.isfinite(t):
             raise NonFiniteError(f"{sensor} sample time must be finite, got {t!r}")
-        if not all(math.isfinite(v) for v in values):
+        if not math.isfinite(sum(values)):  # NaN and inf propagate through the sum
             self._reject(sensor)
             return
         if self._t is None:
@@ -351,7 +354,7 @@ class StateEstimator:
 
     def _process(self, t: float) -> None:
         pending = self._pending
-        pending.sort(key=lambda item: item[0])
+        pending.sort()  # by application time (ties: any order)
         window = self._config.batch_window
         i, n = 0, len(pending)
         while i < n and pending[i][0] <= t:
@@ -389,7 +392,7 @@ class StateEstimator:
 
     def _update(self, groups: dict[str, list[tuple[float, ...]]]) -> None:
         cfg, ekf = self._config, self._ekf
-        x = ekf.x
+        x = ekf.x.tolist()  # Python floats: numpy scalars are slow in this bookkeeping
         sensors: list[str] = []
         rows: list[int] = []
         innovation: list[float] = []
@@ -398,20 +401,30 @@ class StateEstimator:
             n = len(samples)
             if sensor == "belts":
                 self._belts = (samples[-1][0], samples[-1][1])
-                v = sum(s[0] + s[1] for s in samples) / (2 * n)
-                w = sum(s[1] - s[0] for s in samples) / (n * cfg.gauge)
-                innovation += [v - x[_VX], w - x[_W]]
-                variance += self._r_belts.tolist()  # slip is systematic: averaging does not help
+                v = w = 0.0
+                for s in samples:
+                    v += s[0] + s[1]
+                    w += s[1] - s[0]
+                innovation += [v / (2 * n) - x[_VX], w / (n * cfg.gauge) - x[_W]]
+                variance += self._r_belts  # slip is systematic: averaging does not help
             elif sensor == "gyro":
-                innovation.append(sum(s[0] for s in samples) / n - x[_W] - x[_BG])
+                rate = 0.0
+                for s in samples:
+                    rate += s[0]
+                innovation.append(rate / n - x[_W] - x[_BG])
                 variance.append(cfg.gyro_std**2 / n)
             elif sensor == "ground_velocity":
-                weights = [s[2] / 100.0 for s in samples]  # inverse-variance weights from the quality
-                total = sum(weights)
-                vx = sum(wt * s[0] for wt, s in zip(weights, samples, strict=True)) / total
-                vy = sum(wt * s[1] for wt, s in zip(weights, samples, strict=True)) / total
-                innovation += [vx - x[_VX], vy - x[_VY]]
+                total = vx = vy = 0.0
+                for s in samples:  # inverse-variance weights from the quality
+                    weight = s[2] * 0.01
+                    total += weight
+                    vx += weight * s[0]
+                    vy += weight * s[1]
+                innovation += [vx / total - x[_VX], vy / total - x[_VY]]
                 variance += [cfg.ground_velocity_std**2 / total] * 2
+            elif not self._seen_pose:
+                self._initialise_pose(samples[-1])
+                continue
             else:  # pose: compared with the estimate at the time it refers to
                 ex = ey = eth = 0.0
                 for s in samples:
@@ -423,13 +436,13 @@ class StateEstimator:
             rows += _ROWS[sensor]
         H = _H_ALL[rows]
         y = np.array(innovation)
-        S = H @ ekf.P @ H.T + np.diag(variance)
+        S = H @ ekf.P @ H.T
+        S += np.diag(variance)
         keep: list[int] = []
         start = 0
         for sensor in sensors:
             size = len(_ROWS[sensor])
-            block = slice(start, start + size)
-            if _mahalanobis2(y[block], S[block, block]) <= self._gates[sensor]:
+            if _mahalanobis2(y, S, start, size) <= self._gates[sensor]:
                 keep += range(start, start + size)
                 self._accepted(sensor)
             else:
@@ -441,27 +454,51 @@ class StateEstimator:
             start += size
         if not keep:
             return
-        Hk, yk = H[keep], y[keep]
-        R = np.diag(np.array(variance)[keep])
-        prior_x, prior_P = ekf.x.copy(), ekf.P.copy()
-        ekf.update(Hk @ prior_x + yk, HJacobian=lambda _x: Hk, Hx=lambda state: Hk @ state, R=R)
-        if not (np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))):
-            ekf.x, ekf.P = prior_x, prior_P
-            self._diverged = True
+        if len(keep) < len(rows):
+            H, y, variance = H[keep], y[keep], [variance[i] for i in keep]
+        prior_x = ekf.x
+        x_new, P_new = kalman_update(prior_x, ekf.P, H @ prior_x + y, np.diag(variance), H)
+        if not math.isfinite(float(x_new.sum()) + float(P_new.trace())):
+            self._diverged = True  # keep the prior: never NaN in the state
             return
-        delta = ekf.x[:3] - prior_x[:3]
         corr = self._correction
-        corr[0] += delta[0]
-        corr[1] += delta[1]
-        corr[2] += wrap_angle(delta[2])
-        ekf.x[_TH] = wrap_angle(ekf.x[_TH])
+        px, py, pth = x_new[:3].tolist()
+        corr[0] += px - x[_X]
+        corr[1] += py - x[_Y]
+        corr[2] += wrap_angle(pth - x[_TH])
+        x_new[_TH] = wrap_angle(pth)
+        ekf.x, ekf.P = x_new, P_new
+
+    def _initialise_pose(self, fix: tuple[float, ...]) -> None:
+        """The first pose fix sets the pose: fix + motion since, with the fix's uncertainty.
+
+        Before it the heading was unknown, and through the accelerometer's world-frame slope term
+        an EKF can talk itself into a wrong heading it believes; so the slope states restart too.
+        """
+        cfg, ekf = self._config, self._ekf
+        x = ekf.x.copy()
+        then = self._pose_at(fix[3])
+        x[_X] += fix[0] - then[0]
+        x[_Y] += fix[1] - then[1]
+        x[_TH] = wrap_angle(x[_TH] + wrap_angle(fix[2] - then[2]))
+        x[[_GX, _GY]] = 0.0
+        P = ekf.P.copy()
+        reset = [_X, _Y, _TH, _GX, _GY]
+        P[reset, :] = 0.0
+        P[:, reset] = 0.0
+        P[reset, reset] = [cfg.pose_position_std**2, cfg.pose_position_std**2, cfg.pose_heading_std**2,
+                           cfg.initial_slope_std**2, cfg.initial_slope_std**2]
+        for i, j in enumerate((_X, _Y, _TH)):
+            self._correction[i] += x[j] - ekf.x[j]
+        ekf.x, ekf.P = x, P
+        self._accepted("pose")
 
     def _accepted(self, sensor: str) -> None:
         if sensor in self._consecutive:
             self._consecutive[sensor] = 0
         if sensor == "pose":
             self._seen_pose = True
-        elif sensor == "ground_velocity" or (sensor == "belts" and "ground_velocity" not in self._config.required):
+        elif sensor == "ground_velocity" or (sensor == "belts" and not self._ground_required):
             self._seen_velocity = True
 
     def _record(self) -> None:
@@ -500,38 +537,41 @@ class StateEstimator:
     def _report(self, t: float) -> Estimate:
         cfg, ekf = self._config, self._ekf
         x, P = ekf.x, ekf.P
-        position_var = max(P[_X, _X], P[_Y, _Y])
-        velocity_var = max(P[_VX, _VX], P[_VY, _VY])
-        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(P)))
-        if not finite or position_var > cfg.diverged_position_std**2 or velocity_var > cfg.diverged_velocity_std**2:
+        d = P.diagonal().tolist()
+        position_var, velocity_var = max(d[_X], d[_Y]), max(d[_VX], d[_VY])
+        finite = math.isfinite(float(x.sum()) + float(P.sum()))
+        if (not finite or position_var > cfg.diverged_position_std**2
+                or velocity_var > cfg.diverged_velocity_std**2):
             self._diverged = True
         origin = self._t_origin if self._t_origin is not None else t
-        stale = tuple(name for name in cfg.required
-                      if t - self._last_seen.get(name, origin) > cfg.timeout(name))
+        last_seen = self._last_seen
+        stale = tuple(name for name, timeout in self._timeouts if t - last_seen.get(name, origin) > timeout)
         converged = bool(self._seen_pose and self._seen_velocity and not self._diverged
-                     and position_var <= cfg.converged_position_std**2
-                     and P[_TH, _TH] <= cfg.converged_heading_std**2
-                     and velocity_var <= cfg.converged_velocity_std**2)
+                         and position_var <= cfg.converged_position_std**2
+                         and d[_TH] <= cfg.converged_heading_std**2
+                         and velocity_var <= cfg.converged_velocity_std**2)
         status = EstimatorStatus(converged, stale, dict(self._rejected), self._diverged, dict(self._late))
         if not finite:  # unreachable in practice (updates are reverted), but never hand NaN out
             return Estimate(t, Pose2D(0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self._belts[0], self._belts[1],
                             np.full((6, 6), np.inf), status)
-        return Estimate(t, Pose2D(float(x[_X]), float(x[_Y]), wrap_angle(float(x[_TH]))),
-                        float(x[_VX]), float(x[_VY]), float(x[_W]), self._belts[0], self._belts[1],
+        px, py, th, vx, vy, w = x[:6].tolist()
+        return Estimate(t, Pose2D(px, py, wrap_angle(th)), vx, vy, w, self._belts[0], self._belts[1],
                         P[:6, :6].copy(), status)
 
 
-def _mahalanobis2(y: np.ndarray, S: np.ndarray) -> float:
-    """y^T S^-1 y for the 1-3 dimensional innovation of one sensor (closed form below 3)."""
-    if len(y) == 1:
-        return float(y[0] * y[0] / S[0, 0])
-    if len(y) == 2:
-        a, b, c = S[0, 0], S[0, 1], S[1, 1]
+def _mahalanobis2(y: np.ndarray, S: np.ndarray, start: int, size: int) -> float:
+    """y_b^T S_bb^-1 y_b for one sensor's block b = start:start+size (closed form below 3 rows)."""
+    if size == 1:
+        v = float(y[start])
+        return v * v / float(S[start, start])
+    if size == 2:
+        i, j = start, start + 1
+        a, b, c = float(S[i, i]), float(S[i, j]), float(S[j, j])
+        u, v = float(y[i]), float(y[j])
         det = a * c - b * b
-        if det <= 0.0:
-            return math.inf
-        return float((c * y[0] * y[0] - 2.0 * b * y[0] * y[1] + a * y[1] * y[1]) / det)
+        return math.inf if det <= 0.0 else (c * u * u - 2.0 * b * u * v + a * v * v) / det
+    block = slice(start, start + size)
     try:
-        return float(y @ np.linalg.solve(S, y))
+        return float(y[block] @ np.linalg.solve(S[block, block], y[block]))
     except np.linalg.LinAlgError:
         return math.inf

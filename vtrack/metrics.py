@@ -81,6 +81,28 @@ def position_errors(
     return np.hypot(ex, _column("y", y, n) - _column("desired_y", desired_y, n))
 
 
+def path_errors(x: Floats, y: Floats, path_x: Floats, path_y: Floats, *, chunk: int = 256) -> np.ndarray:
+    """Distance of each point (x, y) from the polyline (path_x, path_y): the cross-track error, blind to
+    timing (a controller that follows the path but lags has a small path error and a large timed one)."""
+    px = _column("x", x, None)
+    py = _column("y", y, px.shape[0])
+    ax = _column("path_x", path_x, None)
+    ay = _column("path_y", path_y, ax.shape[0])
+    if ax.shape[0] == 0:
+        raise VtrackError("path_errors needs a path of at least one point")
+    if ax.shape[0] == 1:
+        return np.hypot(px - ax[0], py - ay[0])
+    sx, sy = np.diff(ax), np.diff(ay)
+    length2 = np.maximum(sx * sx + sy * sy, 1e-18)
+    out = np.empty_like(px)
+    for start in range(0, px.shape[0], chunk):
+        qx = px[start:start + chunk, None] - ax[None, :-1]
+        qy = py[start:start + chunk, None] - ay[None, :-1]
+        f = np.clip((qx * sx + qy * sy) / length2, 0.0, 1.0)
+        out[start:start + chunk] = np.sqrt(np.min((qx - f * sx) ** 2 + (qy - f * sy) ** 2, axis=1))
+    return out
+
+
 def desired_at(arrays: Mapping[str, np.ndarray], times: Floats) -> dict[str, np.ndarray]:
     """The desired x, y, theta at `times` (trajectory time), linearly interpolated and clamped at the ends.
 

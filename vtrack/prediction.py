@@ -15,6 +15,13 @@ No information, no update: while |h| < min_information (standstill, straight dri
 slip) the sphere models are not fed and the last prediction is held; near the chart's pole
 (pure sideways sliding) only the longitude is held. After a pause a model restarts its series
 so the gap is not mistaken for a step. Every output is finite and within the configured bounds.
+
+Straight driving with slip is held too (hold_while_straight, default): there h is informative,
+the centre really is far out (y_o' = -slip/w), but that describes a straight motion where the
+parameters hardly act, and the controller would carry it into the next turn, where Eq. 14's
+V_o'd = V cos(alpha) - w_o'd y_o' turns a centre 0.5 m out into reversed belts. In lockstep with
+the simulator (square scenario, packed dirt, 0.2 m corners at 0.4 m/s) feeding those samples gave
+5.5 cm RMS (22 cm max) against 1.7 cm for the oracle; holding them tracks the oracle.
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ class PredictorConfig:
     tread_bounds: tuple[float, float] = (0.15, 1.5)
     omega_min: float = 0.05
     pole_margin: float = math.radians(5.0)  # hold beta within this angle of the chart's pole
+    hold_while_straight: bool = True  # feed the sphere only while |w| >= omega_min (module doc)
 
     def __post_init__(self) -> None:
         if not isinstance(self.order, int) or self.order < 1:
@@ -145,14 +153,16 @@ class SphereArPredictor:
             self._measured = virtual_robot(v_ox, v_oy, omega, v_r, v_l, omega_min=cfg.omega_min)
         k = cfg.horizon_steps
         fed = False
-        if math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) >= cfg.min_information:
+        informative = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) >= cfg.min_information
+        turning = abs(omega) >= cfg.omega_min
+        if informative and (turning or not cfg.hold_while_straight):
             self._feed_sphere(h, k)
             fed = True
         elif self._sphere_fed:
             self._sphere_fed = False  # a pause: the next informative sample starts a new segment
             self._beta.restart()
             self._gamma.restart()
-        if abs(omega) >= cfg.omega_min:
+        if turning:
             phi = self._feed_tread(tread_angle(v_r, v_l, omega))
             self._phi_hat = self._phi.predict(k) if k else phi
             fed = True

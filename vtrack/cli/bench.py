@@ -4,7 +4,7 @@ Every run joins the simulator and the real vehicle-service loop (bridge/lockstep
 controller's constants come from a calibration run on concrete, done once per bench and printed.
 Runs spread over spawned worker processes; each is deterministic under its seed, so the figures do
 not depend on the number of workers. Exit status: 0 when the bench ran (failed runs are results, in
-the table), 2 on bad usage (unknown names list the valid ones).
+the table), 1 when --plot lacks matplotlib, 2 on bad usage (unknown names list the valid ones).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from vtrack.cli.benchrun import (
     failed_record,
     run_one,
 )
-from vtrack.errors import VtrackError
+from vtrack.cli.errors import EXIT_REFUSED, CliError
 
 DEFAULT_SEEDS = 5
 
@@ -61,14 +61,15 @@ def add_parser(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def _names(given: list[str] | None, valid: tuple[str, ...], what: str) -> list[str]:
+def _names(given: list[str] | None, valid: tuple[str, ...], what: str,
+           default: tuple[str, ...] | None = None) -> list[str]:
     if not given:
-        return list(valid)
+        return list(valid if default is None else default)
     names = [n for item in given for n in item.split(",") if n]
     unknown = [n for n in names if n not in valid]
     if unknown:
         listed = ", ".join(map(repr, unknown))
-        raise VtrackError(f"unknown {what} {listed}; valid {what}s: {', '.join(valid)}")
+        raise CliError(f"unknown {what} {listed}; valid {what}s: {', '.join(valid)}", EXIT_REFUSED)
     return list(dict.fromkeys(names))
 
 
@@ -78,20 +79,20 @@ def run(args: argparse.Namespace) -> int:
         from vtrack.cli.benchperf import run_perf
 
         return run_perf()
+    from sim.scenarios import BENCH_SCENARIOS, SCENARIO_NAMES
     from vtrack.strategies import STRATEGY_NAMES
 
-    from sim.scenarios import BENCH_SCENARIOS, SCENARIO_NAMES
+    scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenario", BENCH_SCENARIOS)
+    controllers = _names(args.controllers, STRATEGY_NAMES, "controller")
+    if args.seeds < 1 or args.workers < 1:
+        raise CliError(f"--seeds and --workers must be >= 1, got {args.seeds} and {args.workers}",
+                       EXIT_REFUSED)
+    if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
+        raise CliError(f"--max-time must be > 0 seconds, got {args.max_time}", EXIT_REFUSED)
+    if args.plot is not None:
+        from vtrack.cli.benchreport import require_matplotlib
 
-    try:
-        scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenario")
-        controllers = _names(args.controllers, STRATEGY_NAMES, "controller")
-        if args.seeds < 1 or args.workers < 1:
-            raise VtrackError(f"--seeds and --workers must be >= 1, got {args.seeds} and {args.workers}")
-        if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
-            raise VtrackError(f"--max-time must be > 0 seconds, got {args.max_time}")
-    except VtrackError as exc:
-        print(f"vtrack bench: {exc}", file=sys.stderr)
-        return 2
+        require_matplotlib()  # before the runs, not after
     full_grid = (set(scenarios) >= set(BENCH_SCENARIOS) and set(controllers) == set(STRATEGY_NAMES)
                  and args.seeds >= DEFAULT_SEEDS and args.max_time is None)
     started = time.perf_counter()
@@ -147,7 +148,7 @@ def _run_grid(scenarios: list[str], controllers: list[str], seeds: int, workers:
 
 def _report(outcomes: list[RunOutcome], fixed: dict[str, Any] | None, scenarios: list[str],
             controllers: list[str], args: argparse.Namespace, wall: float, full_grid: bool) -> None:
-    from vtrack.cli.benchreport import markdown_table, plot_paths, target_checks, targets_markdown, write_json
+    from vtrack.cli.benchreport import markdown_table, target_checks, targets_markdown, write_json
 
     records = [o.record for o in outcomes]
     sim_time = sum(r["sim_time_s"] or 0.0 for r in records)
@@ -169,11 +170,12 @@ def _report(outcomes: list[RunOutcome], fixed: dict[str, Any] | None, scenarios:
         write_json(args.json, records, meta, checks)
         print(f"JSON: {args.json}")
     if args.plot is not None:
-        _plot(args.plot, outcomes, scenarios, plot_paths)
+        _plot(args.plot, outcomes, scenarios)
 
 
-def _plot(path: Path, outcomes: list[RunOutcome], scenarios: list[str], plot_paths: Any) -> None:
+def _plot(path: Path, outcomes: list[RunOutcome], scenarios: list[str]) -> None:
     from sim.scenarios import scenario
+    from vtrack.cli.benchreport import plot_paths
 
     desired = {}
     for name in scenarios:
@@ -181,9 +183,5 @@ def _plot(path: Path, outcomes: list[RunOutcome], scenarios: list[str], plot_pat
         desired[name] = (a["x"].tolist(), a["y"].tolist())
     traces = {(o.record["scenario"], o.record["controller"]): o.trace
               for o in outcomes if o.trace is not None}
-    try:
-        plot_paths(path, desired, traces)
-    except VtrackError as exc:
-        print(f"vtrack bench: {exc}", file=sys.stderr)
-        return
+    plot_paths(path, desired, traces)
     print(f"figure: {path}")

@@ -33,13 +33,13 @@ class Trace:
 COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("rms_m", "RMS [cm]", 100.0, 2),
     ("max_m", "max [cm]", 100.0, 2),
+    ("path_rms_m", "path RMS [cm]", 100.0, 2),
     ("heading_rms_rad", "heading RMS [deg]", 180.0 / math.pi, 2),
     ("effort_mps", "effort [m/s]", 1.0, 3),
     ("saturation_s", "saturated [s]", 1.0, 2),
 )
-SUMMARY_KEYS = (
-    "rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps", "effort_rate_mps2", "saturation_s",
-)
+SUMMARY_KEYS = ("rms_m", "max_m", "final_m", "path_rms_m", "path_max_m", "heading_rms_rad", "effort_mps",
+                "effort_rate_mps2", "saturation_s")
 FIGURE_EIGHT = "figure-eight"
 BENCH_BUDGET_S = 180.0
 FIGURE_EIGHT_RMS_TARGET_M = 0.02
@@ -186,19 +186,26 @@ def write_json(path: Path, records: Sequence[Record], meta: Mapping[str, Any],
     path.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n", encoding="utf-8")
 
 
+def require_matplotlib() -> None:
+    """Raise a VtrackError saying how to install matplotlib (an optional extra) when it is missing."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError as exc:
+        raise VtrackError("--plot needs matplotlib, an optional extra: pip install 'vtrack[plot]'") from exc
+
+
 def plot_paths(path: Path, desired: Mapping[str, XY], traces: Mapping[tuple[str, str], Trace]) -> None:
     """Per scenario, the desired path with each controller's path (the caller picks the seed) and, under
     it, each controller's position error over time: at the paths' scale centimetres do not show.
 
     matplotlib is an optional extra; without it a VtrackError says how to install it.
     """
-    try:
-        import matplotlib
+    require_matplotlib()
+    import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        raise VtrackError("--plot needs matplotlib, an optional extra: pip install 'vtrack[plot]'") from exc
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     scenarios = list(desired)
     colour = {c: f"C{i}" for i, c in enumerate(dict.fromkeys(c for _, c in traces))}
     cols = min(3, len(scenarios))

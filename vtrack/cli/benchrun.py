@@ -14,7 +14,7 @@ import math
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
@@ -25,6 +25,8 @@ from sim.scenarios import CALIBRATION, Scenario, scenario
 from vtrack.cli.benchreport import Trace
 from vtrack.errors import VtrackError
 from vtrack.kinematics import Motion, VirtualRobot
+from vtrack.metrics import path_errors
+from vtrack.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from bridge.lockstep import Lockstep, LockstepResult
@@ -33,7 +35,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 DIVERGED_M = 0.5
-"""A run whose true position error exceeds this (m) has lost the path: it is stopped and counted failed."""
+"""A run whose true vehicle centre gets farther than this from the desired path (m) has lost it: it is
+stopped and counted failed."""
 READY_TIMEOUT_S = 5.0
 """Simulated time allowed for the loop's estimator to converge before the upload (s)."""
 CALIBRATION_SEED = 1000
@@ -86,27 +89,39 @@ def wait_and_upload(lockstep: Lockstep, trajectory_payload: dict[str, Any], time
     return lockstep.t
 
 
-def _divergence_guard(lockstep: Lockstep, trajectory_arrays: dict[str, np.ndarray], start: float,
+def _divergence_guard(lockstep: Lockstep, trajectory_arrays: dict[str, np.ndarray],
                       found: list[str]) -> Callable[[float, float], None]:
-    """A progress callback that stops the run (a stop command) once the true error exceeds DIVERGED_M."""
-    t_ref, x_ref, y_ref = trajectory_arrays["t"], trajectory_arrays["x"], trajectory_arrays["y"]
+    """A progress callback that stops the run (a stop command) once the true vehicle centre is more than
+    DIVERGED_M from the desired path (cross-track: a controller that only lags behind the clock has not
+    diverged)."""
+    path_x, path_y = trajectory_arrays["x"], trajectory_arrays["y"]
 
     def check(t: float, _fraction: float) -> None:
         truth = lockstep.sim.truth()
-        tau = t - start
-        error = math.hypot(truth.x - float(np.interp(tau, t_ref, x_ref)),
-                           truth.y - float(np.interp(tau, t_ref, y_ref)))
-        if not found and not (error <= DIVERGED_M):  # also catches NaN
-            found.append(f"diverged: true position error {error:.2f} m > {DIVERGED_M} m at t = {tau:.1f} s")
+        finite = math.isfinite(truth.x) and math.isfinite(truth.y)
+        distance = float(path_errors([truth.x], [truth.y], path_x, path_y)[0]) if finite else math.inf
+        if not found and distance > DIVERGED_M:
+            found.append(f"diverged: the vehicle centre is {distance:.2f} m > {DIVERGED_M} m from the path "
+                         f"at t = {t - lockstep.loop.trajectory_start:.1f} s")
             lockstep.command({"command": "stop"})
 
     return check
 
 
+@dataclass(frozen=True, slots=True)
+class ScenarioRun:
+    """A finished lockstep run of a scenario: the result, problems found, when the trajectory started."""
+
+    result: LockstepResult
+    problems: list[str]
+    start: float  # simulation time of the upload's acceptance (the trajectory's t = 0)
+    trajectory: Trajectory
+
+
 def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 pace: Callable[[float], None] | None = None) -> tuple[LockstepResult, list[str], float]:
-    """Run one scenario in lockstep: (result, problems found, time of acceptance).
+                 pace: Callable[[float], None] | None = None) -> ScenarioRun:
+    """Run one scenario in lockstep.
 
     `progress(t, fraction)` is called about ten times per simulated second; `pace(t)` likewise (the
     demo's --realtime sleeps in it). Raises VtrackError when the run cannot start.
@@ -121,7 +136,7 @@ def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
                   recorder=recorder) as lockstep:
         start = wait_and_upload(lockstep, trajectory_to_payload(trajectory), READY_TIMEOUT_S)
         problems: list[str] = []
-        guard = _divergence_guard(lockstep, trajectory.arrays(), start, problems)
+        guard = _divergence_guard(lockstep, trajectory.arrays(), problems)
 
         def on_progress(t: float, fraction: float) -> None:
             guard(t, fraction)
@@ -132,7 +147,7 @@ def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
 
         limit = spec.max_time if spec.max_time is not None else sc.time_limit(trajectory)
         result = lockstep.run(start + limit, on_progress)
-    return result, problems, start
+    return ScenarioRun(result, problems, start, trajectory)
 
 
 def _scenario(name: str) -> Scenario:
@@ -143,10 +158,15 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def record_of(spec: RunSpec, result: LockstepResult, problems: Sequence[str], start: float,
-              wall_s: float) -> dict[str, Any]:
-    """The JSON-ready record of a finished lockstep run."""
-    errors = list(problems)
+FIGURES = ("rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps", "effort_rate_mps2", "saturation_s",
+           "duration_s", "path_rms_m", "path_max_m")
+"""The per-run figures of a record (None when the run produced none)."""
+
+
+def record_of(spec: RunSpec, run: ScenarioRun, wall_s: float) -> dict[str, Any]:
+    """The JSON-ready record of a finished lockstep run; path_* are the cross-track errors (no timing)."""
+    result, start = run.result, run.start
+    errors = list(run.problems)
     if result.final_state == "FAULT":
         errors.append("; ".join(result.faults) or "FAULT")
     if result.metrics is None:
@@ -162,10 +182,14 @@ def record_of(spec: RunSpec, result: LockstepResult, problems: Sequence[str], st
         "sim_time_s": result.sim_time_s,
         "wall_s": wall_s,
     }
-    metrics = {} if result.metrics is None else asdict(result.metrics)
-    for key in ("rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps", "effort_rate_mps2",
-                "saturation_s", "duration_s"):
-        record[key] = _finite_or_none(float(metrics[key])) if key in metrics else None
+    figures: dict[str, float] = {} if result.metrics is None else asdict(result.metrics)
+    if result.tracked.any():
+        a = run.trajectory.arrays()
+        tracked = result.tracked
+        cross = path_errors(result.truth["x"][tracked], result.truth["y"][tracked], a["x"], a["y"])
+        figures.update(path_rms_m=float(np.sqrt(np.mean(cross**2))), path_max_m=float(np.max(cross)))
+    for key in FIGURES:
+        record[key] = _finite_or_none(float(figures[key])) if key in figures else None
     return record
 
 
@@ -174,8 +198,7 @@ def failed_record(spec: RunSpec, error: str, wall_s: float) -> dict[str, Any]:
     record = {"scenario": spec.scenario, "controller": spec.controller, "seed": spec.seed,
               "completed": False, "error": error, "final_state": None, "faults": [],
               "finished_after_s": None, "sim_time_s": None, "wall_s": wall_s}
-    record.update(dict.fromkeys(("rms_m", "max_m", "final_m", "heading_rms_rad", "effort_mps",
-                                 "effort_rate_mps2", "saturation_s", "duration_s")))
+    record.update(dict.fromkeys(FIGURES))
     return record
 
 
@@ -196,12 +219,12 @@ def run_one(spec: RunSpec) -> RunOutcome:
     """Run one spec and never raise: any error becomes the record's "error" (worker entry point)."""
     started = time.perf_counter()
     try:
-        result, problems, start = run_lockstep(spec)
+        run = run_lockstep(spec)
     except Exception as exc:  # a crashing controller is a result of the bench, not a crash of it
         log.debug("run %s failed", spec, exc_info=True)
         return RunOutcome(failed_record(spec, f"{type(exc).__name__}: {exc}", time.perf_counter() - started))
-    record = record_of(spec, result, problems, start, time.perf_counter() - started)
-    return RunOutcome(record, trace_of(result) if spec.trace else None)
+    record = record_of(spec, run, time.perf_counter() - started)
+    return RunOutcome(record, trace_of(run.result) if spec.trace else None)
 
 
 def motions_of(result: LockstepResult) -> list[Motion]:
@@ -219,10 +242,10 @@ def calibrate(seed: int = CALIBRATION_SEED, max_time: float | None = None) -> tu
     """
     from vtrack.strategies import identify_fixed_robot
 
-    result, problems, _ = run_lockstep(RunSpec(CALIBRATION.name, "naive", seed, max_time=max_time))
-    if problems or result.final_state == "FAULT":
-        raise RunError(f"the calibration run failed: {'; '.join([*problems, *result.faults])}")
-    motions = motions_of(result)
+    run = run_lockstep(RunSpec(CALIBRATION.name, "naive", seed, max_time=max_time))
+    if run.problems or run.result.final_state == "FAULT":
+        raise RunError(f"the calibration run failed: {'; '.join([*run.problems, *run.result.faults])}")
+    motions = motions_of(run.result)
     return identify_fixed_robot(motions), len(motions)
 
 

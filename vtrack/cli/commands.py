@@ -18,8 +18,9 @@ COMMANDS = {
 
 def add_parser(subparsers: Any) -> None:
     """Register `vtrack status`, `vtrack stop`, `vtrack estop` and `vtrack reset`."""
-    parser = subparsers.add_parser("status", help="a vehicle's state (its latest status message)",
-                                   description="Ask a vehicle for its latest status: state, reason, trajectory.")
+    parser = subparsers.add_parser(
+        "status", help="a vehicle's state (its latest status message)",
+        description="Ask a vehicle for its latest status: state, reason, trajectory.")
     parser.add_argument("--json", action="store_true", help="print the status as JSON")
     add_network_options(parser)
     parser.set_defaults(func=run_status)

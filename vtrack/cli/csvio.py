@@ -49,7 +49,8 @@ def read_columns(path: str | Path, fields: tuple[str, ...]) -> dict[str, list[fl
                        f"(expected {','.join(fields)})", EXIT_ERROR)
     repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
-        raise CliError(f"{path}: line {header_line}: column(s) {', '.join(repeated)} appear twice", EXIT_ERROR)
+        raise CliError(f"{path}: line {header_line}: column(s) {', '.join(repeated)} appear twice",
+                       EXIT_ERROR)
     columns: dict[str, list[float]] = {f: [] for f in fields}
     for line, row in rows[1:]:
         if len(row) != len(names):

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from vtrack.errors import VtrackError
+from vtrack.cli.errors import EXIT_REFUSED, CliError
 
 DEFAULT_LOG_DIR = Path("runs")
 
@@ -81,26 +81,21 @@ def _table(rows: list[tuple[str, str]]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo and print its table and recording."""
+    from sim.scenarios import SCENARIO_NAMES
     from vtrack.strategies import STRATEGY_NAMES
 
-    from sim.scenarios import SCENARIO_NAMES, scenario
-
-    try:
-        if args.scenario not in SCENARIO_NAMES:
-            scenario(args.scenario)  # raises, listing the valid names
-        if args.controller not in STRATEGY_NAMES:
-            raise VtrackError(f"unknown controller {args.controller!r}; valid controllers: "
-                              f"{', '.join(STRATEGY_NAMES)}")
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise VtrackError(f"--duration must be > 0 seconds, got {args.duration}")
-    except VtrackError as exc:
-        print(f"vtrack demo: {exc}", file=sys.stderr)
-        return 2
+    if args.scenario not in SCENARIO_NAMES:
+        raise CliError(f"unknown scenario {args.scenario!r}; valid scenarios: {', '.join(SCENARIO_NAMES)}",
+                       EXIT_REFUSED)
+    if args.controller not in STRATEGY_NAMES:
+        raise CliError(f"unknown controller {args.controller!r}; valid controllers: "
+                       f"{', '.join(STRATEGY_NAMES)}", EXIT_REFUSED)
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise CliError(f"--duration must be > 0 seconds, got {args.duration}", EXIT_REFUSED)
     try:
         return _demo(args)
-    except (VtrackError, OSError) as exc:
-        print(f"vtrack demo: {exc}", file=sys.stderr)
-        return 1
+    except OSError as exc:
+        raise CliError(f"cannot write the recording: {exc}") from None
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -133,20 +128,19 @@ def _demo(args: argparse.Namespace) -> int:
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}]")
 
     def progress(t: float, _fraction: float) -> None:
-        bar.n = round(min(max(t, 0.0), total), 1)
-        bar.refresh()
+        bar.update(round(min(max(t, 0.0), total), 1) - bar.n)
 
     run_started = time.perf_counter()
     try:
-        result, problems, start = run_lockstep(spec, recorder=recorder, progress=progress,
-                                               pace=_Pacer() if args.realtime else None)
+        run = run_lockstep(spec, recorder=recorder, progress=progress,
+                           pace=_Pacer() if args.realtime else None)
     finally:
         bar.close()
         recorder.close()
     wall = time.perf_counter() - run_started
-    record = record_of(spec, result, problems, start, wall)
+    record = record_of(spec, run, wall)
     print()
-    print(_table(_rows(record, result.sim_time_s, wall, time.perf_counter() - started)))
+    print(_table(_rows(record, run.result.sim_time_s, wall, time.perf_counter() - started)))
     if recorder.failed:
         print(f"\nrecording failed: {recorder.failed}")
     else:
@@ -166,7 +160,8 @@ def _rows(record: dict[str, Any], sim_time: float, wall: float, total_wall: floa
     return [
         ("RMS position error", cm("rms_m") + "  (true vehicle centre vs desired, same time)"),
         ("max position error", cm("max_m")),
-        ("RMS heading error", "n/a" if heading is None else f"{math.degrees(heading):.2f} deg"),
+        ("RMS heading error", "n/a" if heading is None else f"{math.degrees(heading):.2f} deg  (the "
+         "virtual-robot controllers turn the body by alpha, paper Eq. 11, on purpose)"),
         ("time", (f"FINISHED after {finished:.2f} s" if finished is not None
                   else f"not finished ({record['final_state']})")
          + f"; {sim_time:.1f} s simulated in {wall:.1f} s ({sim_time / wall:.0f} x real time), "

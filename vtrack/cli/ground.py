@@ -27,6 +27,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_VEHICLE = "crawler1"
 DEFAULT_TIMEOUT_S = 5.0
 _VEHICLE_ID = re.compile(r"[A-Za-z0-9_-]+")
+_PARSER_REPORT = re.compile(r"-->\s*(?P<line>\d+):(?P<column>\d+).*?=\s*(?P<message>.*)", re.DOTALL)
+_SERDE_MESSAGE = re.compile(r'msg: "(?P<message>[^"]*)"?(?:, location: Some\(Location '
+                            r"\{ line: (?P<line>\d+), column: (?P<column>\d+))?")
 
 
 def add_network_options(parser: argparse.ArgumentParser, *, vehicle: bool = True) -> None:
@@ -40,7 +43,8 @@ def add_network_options(parser: argparse.ArgumentParser, *, vehicle: bool = True
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help="zenoh endpoint to connect to, replacing the configuration's (repeatable)")
     parser.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT_S, metavar="S",
-                        help=f"how long to wait for a reply or for telemetry (default: {DEFAULT_TIMEOUT_S:g} s)")
+                        help="how long to wait for a reply or for telemetry "
+                        f"(default: {DEFAULT_TIMEOUT_S:g} s)")
 
 
 def positive_float(text: str) -> float:
@@ -62,8 +66,20 @@ def check_vehicle_id(vehicle_id: str) -> str:
 
 
 def short_error(exc: BaseException) -> str:
-    """zenoh's error text without the Rust source location it ends with."""
-    return str(exc).split(" at /", 1)[0].strip()
+    """zenoh's error text on one line, without the Rust source location it ends with.
+
+    Its configuration errors come as a multi-line parser report (" --> 1:43 ... = expected ...") or
+    as a serde message ('Message { msg: "...", location: Some(Location { line: 1, column: 9 }) }').
+    """
+    text = str(exc).split(" at /", 1)[0].strip()
+    report = _PARSER_REPORT.search(text)
+    if report:
+        return f"line {report['line']}, column {report['column']}: {report['message'].strip()}"
+    serde = _SERDE_MESSAGE.search(text)
+    if serde:
+        where = f"line {serde['line']}, column {serde['column']}: " if serde["line"] else ""
+        return f"{where}{serde['message']}"
+    return " ".join(text.split())
 
 
 def load_config_file(path: str) -> zenoh.Config:

@@ -1,11 +1,12 @@
-"""`vtrack upload`: send a trajectory to a vehicle, validated first with the vehicle's own parser.
+"""`vtrack upload`: send a trajectory to a vehicle, validated first with the vehicle's own code.
 
 The file is a CSV trajectory (header t,x,y,theta,v,omega), the vehicle service's JSON payload, or,
-with --waypoints FILE --speed V, a CSV of waypoints (header x,y). Before anything is sent, the
-payload goes through vtrack.payload.parse_trajectory_payload with the vehicle service's limits (its
-default configuration, or --bridge-config), so an upload the vehicle would refuse is refused here with
-the same sentence. --wait then follows the vehicle's telemetry until the run ends and prints the RMS
-position error computed from the telemetry's `error` fields over the run (the vehicle's own estimate,
+with --waypoints FILE --speed V, a CSV of waypoints (header x,y). Before anything is sent, the payload
+goes through the vehicle service's own validation (bridge ControlLoop.prepare_upload, which calls
+vtrack.payload.parse_trajectory_payload) with the service's default configuration or --bridge-config,
+so an upload the vehicle would refuse is refused here, with the same sentence, and never sent.
+--wait then follows the vehicle's telemetry until the run ends and prints the RMS position error
+computed from the telemetry's `error` fields over the run (the vehicle's own estimate of its error,
 sampled at the telemetry rate; the bridge publishes no final figure of its own).
 """
 
@@ -17,7 +18,7 @@ import math
 import queue
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +27,17 @@ from tqdm import tqdm
 from bridge.config import load_config
 from vtrack.cli.csvio import read_text, read_trajectory_csv, read_waypoints_csv
 from vtrack.cli.errors import EXIT_ERROR, EXIT_NOT_FINISHED, EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import Ground, add_network_options, check_vehicle_id, decode_json, positive_float, vehicle_key
+from vtrack.cli.ground import (
+    Ground,
+    add_network_options,
+    check_vehicle_id,
+    decode_json,
+    positive_float,
+    vehicle_key,
+)
 from vtrack.errors import VtrackError
-from vtrack.geometry import Pose2D
-from vtrack.payload import FRAMES, parse_trajectory_payload
-from vtrack.trajectory import Trajectory, TrajectoryLimits
+from vtrack.payload import FRAMES
+from vtrack.trajectory import Trajectory
 
 END_STATES = ("FINISHED", "STOPPED", "FAULT")
 WAIT_MARGIN_S = 30.0  # --wait gives up after duration + max(this, duration) without an end state
@@ -45,12 +52,14 @@ def add_parser(subparsers: Any) -> None:
         "the vehicle), 3 unreachable or timed out, 4 accepted but ended STOPPED, FAULT or replaced")
     parser.add_argument("file", nargs="?", metavar="FILE", help="trajectory file: .csv or .json")
     parser.add_argument("--waypoints", metavar="FILE", help="CSV of waypoints (header x,y) instead of FILE")
-    parser.add_argument("--speed", type=positive_float, metavar="V", help="cruise speed along the waypoints (m/s)")
+    parser.add_argument("--speed", type=positive_float, metavar="V",
+                        help="cruise speed along the waypoints (m/s)")
     parser.add_argument("--frame", choices=FRAMES,
                         help="CSV and waypoints: coordinates in the world (default) or relative to the "
                         "vehicle's pose at acceptance")
     parser.add_argument("--bridge-config", metavar="FILE",
-                        help="the vehicle service's TOML configuration, for its limits (default: its defaults)")
+                        help="the vehicle service's TOML configuration, for its limits "
+                        "(default: the service's defaults)")
     parser.add_argument("--wait", action="store_true",
                         help="follow the telemetry until FINISHED (or STOPPED/FAULT) and print the RMS error")
     add_network_options(parser)
@@ -67,7 +76,7 @@ def build_payload(args: argparse.Namespace) -> bytes:
         payload: dict[str, Any] = {"waypoints": read_waypoints_csv(args.waypoints), "speed": args.speed}
     else:
         if args.speed is not None:
-            raise CliError("--speed goes with --waypoints; a trajectory file carries its own speeds", EXIT_ERROR)
+            raise CliError("--speed goes with --waypoints; a trajectory file carries its own speeds")
         suffix = Path(args.file).suffix.lower()
         if suffix == ".json":
             if args.frame is not None:
@@ -75,7 +84,7 @@ def build_payload(args: argparse.Namespace) -> bytes:
                                "\"frame\"", EXIT_ERROR)
             return read_text(args.file).encode()
         if suffix != ".csv":
-            raise CliError(f"{args.file}: unknown file type {suffix or '(none)'!r}; use .csv or .json", EXIT_ERROR)
+            raise CliError(f"{args.file}: unknown file type {suffix or '(none)'!r}; use .csv or .json")
         payload = {"samples": read_trajectory_csv(args.file)}
     if args.frame is not None:
         payload["frame"] = args.frame
@@ -83,23 +92,16 @@ def build_payload(args: argparse.Namespace) -> bytes:
 
 
 def check_locally(payload: bytes, bridge_config: str | None) -> Trajectory:
-    """Validate as the vehicle service does (bridge ControlLoop.prepare_upload), or refuse (exit 2)."""
+    """Validate with the vehicle service's own code (ControlLoop.prepare_upload), or refuse (exit 2)."""
+    from bridge.loop import ControlLoop  # heavy (the estimator and controllers come with it)
+
     try:
-        config = load_config(bridge_config)
+        prepared = ControlLoop(load_config(bridge_config)).prepare_upload(payload)
     except VtrackError as exc:
         raise CliError(str(exc), EXIT_ERROR) from None
-    limits = replace(TrajectoryLimits.from_vehicle(config.vehicle), max_samples=config.trajectory.max_samples)
-    try:
-        frame = json.loads(payload).get("frame")
-    except (ValueError, AttributeError):
-        frame = None  # the parser names the JSON problem
-    try:
-        return parse_trajectory_payload(
-            payload, limits=limits, x_o_bound=config.trajectory.x_o_bound,
-            current_pose=Pose2D(0.0, 0.0, 0.0) if frame == "vehicle" else None,
-            max_bytes=config.trajectory.max_bytes)
-    except VtrackError as exc:
-        raise CliError(f"refused locally (not sent): {exc}", EXIT_REFUSED) from None
+    if prepared.trajectory is None:
+        raise CliError(f"refused locally (not sent): {prepared.error}", EXIT_REFUSED)
+    return prepared.trajectory
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,8 +178,8 @@ def follow(inbox: queue.SimpleQueue[tuple[str, bytes]], follower: RunFollower, t
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise CliError(f"trajectory {follower.trajectory_id} ({follower.duration:.1f} s) has not ended "
-                               f"within {limit:.0f} s; gave up waiting", EXIT_UNREACHABLE)
+                raise CliError(f"trajectory {follower.trajectory_id} ({follower.duration:.1f} s) has not "
+                               f"ended within {limit:.0f} s; gave up waiting", EXIT_UNREACHABLE)
             try:
                 key, payload = inbox.get(timeout=min(timeout, remaining))
             except queue.Empty:

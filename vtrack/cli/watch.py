@@ -15,7 +15,14 @@ import time
 from typing import Any, TextIO
 
 from vtrack.cli.errors import EXIT_OK, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import Ground, add_network_options, check_vehicle_id, decode_json, positive_float, vehicle_key
+from vtrack.cli.ground import (
+    Ground,
+    add_network_options,
+    check_vehicle_id,
+    decode_json,
+    positive_float,
+    vehicle_key,
+)
 
 
 def add_parser(subparsers: Any) -> None:
@@ -67,12 +74,13 @@ def render(vehicle: str, t: dict[str, Any]) -> list[str]:
             f"y {_num(_get(t, 'virtual', kind, 'y'), '+.3f')} m  "
             f"tread {_num(_get(t, 'virtual', kind, 'tread'), '.3f')} m")
     lines += [
-        f"belts     cmd L {_num(_get(t, 'cmd', 'left'), '+.3f')} R {_num(_get(t, 'cmd', 'right'), '+.3f')} m/s"
-        f" {_get(t, 'cmd', 'mode') or ''}  speed L {_num(_get(t, 'belt', 'left'), '+.3f')} "
+        f"belts     cmd L {_num(_get(t, 'cmd', 'left'), '+.3f')} "
+        f"R {_num(_get(t, 'cmd', 'right'), '+.3f')} m/s {_get(t, 'cmd', 'mode') or ''}  "
+        f"speed L {_num(_get(t, 'belt', 'left'), '+.3f')} "
         f"R {_num(_get(t, 'belt', 'right'), '+.3f')} m/s",
         f"loop      jitter p99 {_num(_get(t, 'loop', 'period_jitter_ms_p99'), '.2f')} ms  "
         f"latency {_num(_get(t, 'loop', 'latency_ms'), '.2f')} ms  "
-        f"overruns {_num(_get(t, 'loop', 'overruns'), 'd')}",
+        f"overruns {_num(_get(t, 'loop', 'overruns'), '.0f')}",
     ]
     if t.get("reason"):
         lines.append(f"reason    {t['reason']}")

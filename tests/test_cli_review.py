@@ -1,0 +1,252 @@
+"""`vtrack review`: a run's summary read back from rerun recordings, and rerun's web viewer served.
+
+The recordings are written here with rerun's own API following the recording schema (docs/bridge.md),
+and with the vehicle service's real recorder (bridge.recorder.Recorder).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+import rerun.blueprint as rrb
+
+from bridge.recorder import Recorder
+from bridge.records import CycleRecord, DesiredPath, Event
+from vtrack.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+T = np.round(np.arange(0.0, 10.0, 0.01), 2)  # vehicle time (s), 100 Hz
+# IDLE until 1 s, trajectory 0001-a until 5 s, trajectory 0002-b until 8 s, FAULT until 9 s, then IDLE
+STATE = np.select([T < 1.0, T < 8.0, T < 9.0], [0, 1, 4], default=0)
+TRACKING = (T >= 1.0) & (T < 8.0)
+ERROR = np.where(T < 5.0, 0.01, 0.03)  # position error (m) while tracking
+
+
+def write_schema_recording(path: Path, *, blueprint: bool = True) -> None:
+    """A run as the vehicle service records it, written with rerun's own API."""
+    rec = rr.RecordingStream("vtrack")
+    rec.save(path, default_blueprint=rrb.Blueprint(rrb.TimeSeriesView(origin="error")) if blueprint else None)
+    rec.send_property(
+        "vtrack",
+        rr.AnyValues(vehicle_id="crawler3", strategy="predicted", trajectory_ids=["0001-a", "0002-b"]),
+    )
+
+    def scalars(entity: str, times: np.ndarray, values: np.ndarray) -> None:
+        rec.send_columns(
+            entity,
+            indexes=[rr.TimeColumn("vehicle_time", duration=times)],
+            columns=rr.Scalars.columns(scalars=values.astype(float)),
+        )
+
+    scalars("state", T, STATE)
+    scalars("error/position", T[TRACKING], ERROR[TRACKING])
+    scalars("error/x", T[TRACKING], ERROR[TRACKING])
+    scalars("error/y", T[TRACKING], 0.0 * T[TRACKING])
+    scalars("error/theta", T[TRACKING], np.full(TRACKING.sum(), 0.02))
+    scalars("belt/cmd/left", T, 0.2 + 0.0 * T)
+    rec.send_columns(
+        "world/path/actual",
+        indexes=[rr.TimeColumn("vehicle_time", duration=T)],
+        columns=rr.Points2D.columns(positions=np.column_stack((T, 0.0 * T))),
+    )
+    for t, level, text in [
+        (1.0, rr.TextLogLevel.INFO, "IDLE -> TRACKING: trajectory 0001-a accepted"),
+        (8.0, rr.TextLogLevel.ERROR, "FAULT: TRACKING -> FAULT: belts silent for 0.06 s"),
+        (9.0, rr.TextLogLevel.INFO, "FAULT -> IDLE: reset command"),
+    ]:
+        rec.set_time("vehicle_time", duration=t)
+        rec.log("events", rr.TextLog(text, level=level))
+    for t in (1.0, 5.0):
+        rec.set_time("vehicle_time", duration=t)
+        rec.log("world/path/desired", rr.LineStrips2D([[[0.0, 0.0], [1.0, 0.0]]]))
+    rec.flush()
+    rec.disconnect()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rrd") / "crawler3-20260101T000000Z.rrd"
+    write_schema_recording(path)
+    return path
+
+
+def rms(values: np.ndarray) -> float:
+    return math.sqrt(float(np.mean(values**2)))
+
+
+def test_summary_of_a_schema_recording(recording: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["review", str(recording), "--summary"]) == 0
+    overall = rms(ERROR[TRACKING])
+    assert capsys.readouterr().out.splitlines() == [
+        f"recording    {recording}",
+        "vehicle      crawler3   strategy predicted",
+        "duration     9.99 s of vehicle time (0.00 to 9.99 s)",
+        "states       IDLE 0.00 s -> TRACKING 1.00 s -> FAULT 8.00 s -> IDLE 9.00 s",
+        "time in      IDLE 1.99 s, TRACKING 7.00 s, FAULT 1.00 s",
+        "trajectory   0001-a from 1.00 s: RMS 1.00 cm, max 1.00 cm, heading RMS 1.15 deg over 400 cycles",
+        "trajectory   0002-b from 5.00 s: RMS 3.00 cm, max 3.00 cm, heading RMS 1.15 deg over 300 cycles",
+        f"error        RMS {100 * overall:.2f} cm, max 3.00 cm, heading RMS 1.15 deg over 700 cycles",
+        "faults       1",
+        "      8.00 s  FAULT: TRACKING -> FAULT: belts silent for 0.06 s",
+        "events       3",
+    ]
+
+
+def test_summary_as_json(recording: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["review", str(recording), "--summary", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["error"]["rms_m"] == pytest.approx(rms(ERROR[TRACKING]))
+    assert summary["error"]["samples"] == int(TRACKING.sum())
+    assert summary["time_in_state_s"] == pytest.approx({"IDLE": 1.99, "TRACKING": 7.0, "FAULT": 1.0})
+    assert summary["faults"] == [[8.0, "FAULT: TRACKING -> FAULT: belts silent for 0.06 s"]]
+    assert [t[0] for t in summary["trajectories"]] == ["0001-a", "0002-b"]
+
+
+def test_summary_of_the_vehicle_services_own_recording(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "crawler1-20260101T000000Z.rrd"
+    recorder = Recorder(path, vehicle_id="crawler1", strategy="naive", batch_s=0.05)
+    errors = []
+    for k in range(300):
+        t = 0.01 * k
+        tracking = 50 <= k < 250
+        error = (0.002 * (k % 7), -0.001 * (k % 5), 0.01) if tracking else None
+        if k == 50:
+            recorder.desired_path(DesiredPath(t, "0001-abcd", np.array([[0.0, 0.0], [1.0, 0.0]])))
+            recorder.event(Event(t, "INFO", "IDLE -> TRACKING: trajectory 0001-abcd accepted", "state"))
+        if k == 250:
+            recorder.event(Event(t, "INFO", "TRACKING -> FINISHED: end reached", "state"))
+        if error:
+            errors.append(math.hypot(error[0], error[1]))
+        recorder.record(
+            CycleRecord(
+                t=t,
+                state=1 if tracking else (2 if k >= 250 else 0),
+                x=0.0,
+                y=0.0,
+                theta=0.0,
+                v_ox=0.2,
+                v_oy=0.0,
+                omega=0.0,
+                belt_left=0.2,
+                belt_right=0.2,
+                cmd_left=0.2,
+                cmd_right=0.2,
+                mode=1,
+                saturated=False,
+                predicted=(0.0, 0.0, 0.25),
+                virtual_centre=(0.0, 0.0),
+                measured=None,
+                sphere=None,
+                desired=(0.0, 0.0, 0.0) if tracking else None,
+                error=error,
+                period_ms=10.0,
+                latency_ms=1.0,
+            )
+        )
+    recorder.close()
+    assert recorder.failed is None
+    assert main(["review", str(path), "--summary"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    expected_rms = math.sqrt(sum(e * e for e in errors) / len(errors))
+    assert out[1] == "vehicle      crawler1   strategy naive"
+    assert out[3] == "states       IDLE 0.00 s -> TRACKING 0.50 s -> FINISHED 2.50 s"
+    assert out[5].startswith(
+        f"trajectory   0001-abcd from 0.50 s: RMS {100 * expected_rms:.2f} cm, "
+        f"max {100 * max(errors):.2f} cm, heading RMS 0.57 deg over 200 cycles"
+    )
+    assert out[7] == "faults       none"
+
+
+def test_bad_recordings_and_options_are_one_line_errors(
+    tmp_path: Path, recording: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["review", str(tmp_path / "absent.rrd"), "--summary"]) == 1
+    assert capsys.readouterr().err == f"vtrack review: error: {tmp_path / 'absent.rrd'}: no such recording\n"
+    text = tmp_path / "text.rrd"
+    text.write_text("not a recording")
+    assert main(["review", str(text), "--summary"]) == 1
+    err = capsys.readouterr().err
+    assert (
+        err.startswith(f"vtrack review: error: {text}: not a readable rerun recording")
+        and err.count("\n") == 1
+    )
+    assert main(["review", str(recording), "--json"]) == 1
+    assert capsys.readouterr().err == "vtrack review: error: --json goes with --summary\n"
+
+
+def test_the_native_viewer_needs_a_display(
+    recording: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["review", str(recording)]) == 1
+    assert capsys.readouterr().err == (
+        "vtrack review: error: no display for the native rerun viewer "
+        "(DISPLAY is not set): use --web or --summary\n"
+    )
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("with_blueprint", [True, False])
+def test_web_serves_rerun_viewer_on_localhost(tmp_path: Path, with_blueprint: bool) -> None:
+    path = tmp_path / "run.rrd"
+    write_schema_recording(path, blueprint=with_blueprint)
+    web, grpc = free_port(), free_port()
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vtrack.cli.main",
+            "review",
+            str(path),
+            "--web",
+            "--web-port",
+            str(web),
+            "--grpc-port",
+            str(grpc),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "RERUN_ANALYTICS": "0"},
+    )
+    try:
+        assert child.stdout is not None
+        line = child.stdout.readline()
+        assert line.startswith(
+            f"rerun web viewer of {path}: http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F"
+            f"127.0.0.1%3A{grpc}%2Fproxy"
+        )
+        page, deadline = "", time.monotonic() + 30.0
+        while time.monotonic() < deadline and "Rerun" not in page:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2.0) as response:
+                    page = response.read().decode(errors="replace")
+            except OSError:
+                time.sleep(0.2)
+        assert "Rerun" in page, "the web viewer did not come up"
+        with socket.create_connection(("127.0.0.1", grpc), timeout=2.0):
+            pass  # the recording's data server is up too
+    finally:
+        child.send_signal(signal.SIGINT)
+        assert child.wait(timeout=20) == 0

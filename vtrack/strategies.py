@@ -1,0 +1,204 @@
+"""The benchmark's named controllers: each is a source of virtual-robot parameters plus a controller.
+
+- naive: Kanayama on the vehicle centre with the physical gauge, VirtualRobot(0, 0, gauge) (an
+  ideal differential drive, what a plain diff-drive stack does).
+- pure-pursuit: Nav2-style regulated pure pursuit on the vehicle centre (ignores the parameters).
+- fixed: the virtual robot with constant parameters identified from a calibration run
+  (`identify_fixed_robot`).
+- ekf-icr: the parameters tracked online by the track-ICR EKF of Pentzer et al. 2014.
+- predicted: the paper's method, sphere projection and AR prediction (Section 4).
+- oracle: the simulator's true instantaneous parameters (`OracleParameters.set_truth`), the limit
+  of the approach.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from vtrack.controllers import Controller, VirtualRobotController
+from vtrack.errors import VtrackError
+from vtrack.icr_ekf import IcrEkf, IcrEkfConfig
+from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains
+from vtrack.kinematics import Motion, VirtualRobot
+from vtrack.prediction import PredictorConfig, SphereArPredictor
+from vtrack.pure_pursuit import RegulatedPurePursuit
+from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
+
+STRATEGY_NAMES = ("naive", "pure-pursuit", "fixed", "ekf-icr", "predicted", "oracle")
+
+
+class ParameterSource(Protocol):
+    """Where a strategy's virtual robot comes from, fed once per control cycle with the measured motion."""
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        """The virtual robot to control with this cycle."""
+        ...
+
+    def reset(self) -> None:
+        """Forget per-run state."""
+        ...
+
+
+class FixedParameters:
+    """A constant virtual robot ("naive" with the gauge robot, "fixed" with a calibrated one)."""
+
+    def __init__(self, robot: VirtualRobot) -> None:
+        if robot.tread <= 0.0:
+            raise VtrackError(f"a fixed virtual robot needs a tread > 0 to steer, got {robot.tread!r} m")
+        self.robot = robot
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        return self.robot
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+
+class PredictedParameters:
+    """The paper's prediction (Section 4); `predictor.sphere` is there for logging."""
+
+    def __init__(self, predictor: SphereArPredictor) -> None:
+        self.predictor = predictor
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        return self.predictor.update(motion)
+
+    def reset(self) -> None:
+        self.predictor.reset()
+
+
+class IcrEkfParameters:
+    """The track-ICR EKF of Pentzer et al. (2014)."""
+
+    def __init__(self, ekf: IcrEkf) -> None:
+        self.ekf = ekf
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        return self.ekf.update(motion)
+
+    def reset(self) -> None:
+        self.ekf.reset()
+
+
+class OracleParameters:
+    """The true instantaneous virtual robot, handed in by the simulation through `set_truth`.
+
+    Eq. 6 applied to the true motion runs off to infinity as w -> 0, so the truth is clipped to
+    the same bounds the estimating sources use (|x|, |y| <= the bounds, T' within tread_bounds):
+    the controller needs T' > 0. Until the first truth arrives it returns `initial`.
+    """
+
+    def __init__(self, initial: VirtualRobot | None = None, *, x_bound: float = 0.5, y_bound: float = 0.5,
+                 tread_bounds: tuple[float, float] = (0.15, 1.5)) -> None:
+        low, high = tread_bounds
+        if not (x_bound > 0.0 and y_bound > 0.0 and 0.0 < low < high):
+            raise VtrackError(f"oracle bounds must be > 0 with 0 < min tread < max tread, got "
+                              f"x_bound={x_bound!r}, y_bound={y_bound!r}, tread_bounds={tread_bounds!r}")
+        self._initial = initial or VirtualRobot(0.0, 0.0, DEFAULT_VEHICLE.gauge)
+        self._bounds = (x_bound, y_bound, low, high)
+        self._truth = self._initial
+
+    @property
+    def truth(self) -> VirtualRobot:
+        return self._truth
+
+    def set_truth(self, robot: VirtualRobot) -> None:
+        """The simulator's true virtual robot this cycle (Eq. 6 of the true motion)."""
+        x_bound, y_bound, low, high = self._bounds
+        self._truth = VirtualRobot(min(x_bound, max(-x_bound, robot.x)), min(y_bound, max(-y_bound, robot.y)),
+                                   min(high, max(low, robot.tread)))
+
+    def update(self, motion: Motion) -> VirtualRobot:
+        return self._truth
+
+    def reset(self) -> None:
+        self._truth = self._initial
+
+
+@dataclass
+class Strategy:
+    """A named controller: parameter source + controller, reset together."""
+
+    name: str
+    source: ParameterSource
+    controller: Controller
+
+    def reset(self) -> None:
+        self.source.reset()
+        self.controller.reset()
+
+
+def make_strategy(name: str, vehicle: VehicleParams, *, fixed_robot: VirtualRobot | None = None,
+                  predictor: PredictorConfig | None = None, gains: KanayamaGains | None = None) -> Strategy:
+    """The benchmark's controller `name` (one of STRATEGY_NAMES) for `vehicle`.
+
+    fixed_robot is required by "fixed" and ignored by the others; predictor configures "predicted";
+    gains the Kanayama law of every strategy except "pure-pursuit".
+    """
+    if name not in STRATEGY_NAMES:
+        raise VtrackError(f"unknown strategy {name!r}; valid: {', '.join(STRATEGY_NAMES)}")
+    gauge_robot = VirtualRobot(0.0, 0.0, vehicle.gauge)
+    bounds = parameter_bounds(vehicle)
+    controller: Controller = VirtualRobotController(gains or DEFAULT_GAINS, vehicle)
+    source: ParameterSource
+    if name in ("naive", "pure-pursuit"):
+        source = FixedParameters(gauge_robot)
+        if name == "pure-pursuit":
+            controller = RegulatedPurePursuit(vehicle)
+    elif name == "fixed":
+        if fixed_robot is None:
+            raise VtrackError("strategy 'fixed' needs fixed_robot: identify it from a calibration run "
+                              "with vtrack.strategies.identify_fixed_robot")
+        source = FixedParameters(fixed_robot)
+    elif name == "ekf-icr":
+        source = IcrEkfParameters(IcrEkf(gauge_robot, IcrEkfConfig(**bounds)))
+    elif name == "predicted":
+        source = PredictedParameters(SphereArPredictor(predictor or PredictorConfig(**bounds), gauge_robot))
+    else:
+        source = OracleParameters(gauge_robot, **bounds)
+    return Strategy(name, source, controller)
+
+
+def parameter_bounds(vehicle: VehicleParams) -> dict[str, Any]:
+    """Where a virtual robot of `vehicle` can plausibly be while turning; every online source clips to it.
+
+    x_o': within the track contact (half its length, the controller's default x_o' bound: quasi-static
+    friction keeps the centre of rotation over the contact); y_o': a gauge either side; T': 0.6 to 6
+    gauges (turning on firm ground expands it 1.1-2.5 times).
+    """
+    return {"x_bound": 0.5 * vehicle.track_length, "y_bound": vehicle.gauge,
+            "tread_bounds": (0.6 * vehicle.gauge, 6.0 * vehicle.gauge)}
+
+
+def identify_fixed_robot(motions: Iterable[Motion], *, omega_min: float = 0.05) -> VirtualRobot:
+    """Constant virtual robot that best explains a calibration run's measured motion (paper Eq. 6).
+
+    Eq. 6 as linear equations in the parameters, v_oy = -x_o' w, v_ox - (v_r + v_l)/2 = y_o' w,
+    v_r - v_l = T' w, solved by least squares over the samples with |w| >= omega_min, e.g.
+    x_o' = -sum(v_oy w) / sum(w^2): each sample weighs by its information w^2, so nearly straight
+    samples, where Eq. 6 divides by ~0, barely count.
+    """
+    if not (math.isfinite(omega_min) and omega_min > 0.0):
+        raise VtrackError(f"omega_min must be finite and > 0, got {omega_min!r}")
+    sxx = sxy = sxt = sww = 0.0
+    used = 0
+    for m in motions:
+        w = m.omega
+        if abs(w) < omega_min:
+            continue
+        used += 1
+        sww += w * w
+        sxx -= m.v_oy * w
+        sxy += (m.v_ox - 0.5 * (m.v_r + m.v_l)) * w
+        sxt += (m.v_r - m.v_l) * w
+    if used < 3:
+        raise VtrackError(f"calibration run has {used} samples turning at |omega| >= {omega_min} rad/s; "
+                          f"at least 3 are needed to identify the virtual robot")
+    tread = sxt / sww
+    if tread <= 0.0:
+        raise VtrackError(f"calibration run gives a virtual tread of {tread:.3f} m <= 0: the body turned "
+                          f"against the belts; use a run on level ground with real turns")
+    return VirtualRobot(sxx / sww, sxy / sww, tread)
