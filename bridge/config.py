@@ -25,13 +25,14 @@ class ConfigError(VtrackError):
 
 @dataclass(frozen=True, slots=True)
 class SensorConfig:
-    """Per-sensor timeouts (s) and the localiser's pose latency (s)."""
+    """Per-sensor timeouts (s), the localiser's pose latency (s), the accelerometer's envelope (m/s^2)."""
 
     belts_timeout_s: float
     gyro_timeout_s: float
     ground_velocity_timeout_s: float
     pose_timeout_s: float
     pose_latency_s: float
+    max_accel_mps2: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +118,7 @@ class BridgeConfig:
             "sensors.gyro_timeout_s": self.sensors.gyro_timeout_s,
             "sensors.ground_velocity_timeout_s": self.sensors.ground_velocity_timeout_s,
             "sensors.pose_timeout_s": self.sensors.pose_timeout_s,
+            "sensors.max_accel_mps2": self.sensors.max_accel_mps2,
             "trajectory.max_samples": self.trajectory.max_samples,
             "trajectory.max_bytes": self.trajectory.max_bytes,
             "trajectory.x_o_bound": self.trajectory.x_o_bound,

@@ -151,13 +151,18 @@ class Service:
             cycle += 1
             if self.loop.state_changes != seen_changes:
                 seen_changes = self.loop.state_changes
-                self.api.publish_status(self.loop.status())
+                self.api.publish_status(self._with_wall(self.loop.status()))
                 self.notifier.status(self._status_line())
             if cycle % telemetry_every == 0:
                 self.loop.timing = self.scheduler.stats()
-                self.api.publish_telemetry(self.loop.telemetry(self.clock()))
+                self.api.publish_telemetry(self._with_wall(self.loop.telemetry(self.clock())))
             if watchdog_every and cycle % watchdog_every == 0:
                 self.notifier.watchdog()
+
+    def _with_wall(self, message: dict[str, Any]) -> dict[str, Any]:
+        """Add "wall": the Unix time of the message's vehicle time `t` (to line runs up with other logs)."""
+        message["wall"] = time.time() - (self.clock() - message["t"])
+        return message
 
     def _cycle(self, *, serve: bool) -> None:
         now = self.scheduler.wait()

@@ -151,6 +151,14 @@ def _run(sim: Simulator, bus: can.BusABC, inbox: _Inbox, stop: threading.Event, 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="vtrack-sim: %(levelname)s %(message)s")
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)  # from the start: a stop while numba loads is clean too
+    signal.signal(signal.SIGINT, on_signal)
     try:
         config = build_config(args)
     except (VtrackError, OSError) as exc:
@@ -177,14 +185,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 3
     own = frozenset(i for cls, i in MESSAGE_IDS.items() if cls not in (MotorCommand, BridgeHeartbeat))
     inbox = _Inbox(own)
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
     notifier = can.Notifier(bus, [inbox], timeout=0.1)
     bus_config = can.util.load_config()
     log.info("running on %s %s, ground %s, slope %.1f deg, CoG offset %.3f m, seed %d",

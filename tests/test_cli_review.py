@@ -250,3 +250,5 @@ def test_web_serves_rerun_viewer_on_localhost(tmp_path: Path, with_blueprint: bo
     finally:
         child.send_signal(signal.SIGINT)
         assert child.wait(timeout=20) == 0
+    with pytest.raises(OSError):  # the viewer went with it
+        socket.create_connection(("127.0.0.1", web), timeout=2.0).close()

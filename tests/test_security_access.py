@@ -1,8 +1,8 @@
 """The deployment's zenoh security, end to end over real TLS sessions on 127.0.0.1.
 
-deploy/zenoh-router.json5 (the ground station's router), deploy/zenoh-ground.json5 (the `vtrack`
-commands) and deploy/zenoh-vehicle.json5 (a vehicle's bridge) are used as shipped, only their
-/etc/vtrack paths, ports and passwords replaced; the certificates come from deploy/make-certs.sh.
+deploy/zenoh-router.json5 (the ground station's router, run by `vtrack router`), deploy/zenoh-ground.json5
+(the `vtrack` commands) and deploy/zenoh-vehicle.json5 (a vehicle's bridge) are used as shipped, only
+their /etc/vtrack paths, ports and passwords replaced; the certificates come from deploy/make-certs.sh.
 The vehicle is the bridge's real zenoh interface (bridge.zenoh_api.ZenohApi) with a handler that
 records what reached it.
 """
@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import json
 import queue
+import signal
 import socket
 import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -42,8 +44,9 @@ def _replace(text: str, old: str, new: str) -> str:
     return text.replace(old, new)
 
 
-def deploy_config(tmp: Path, name: str, port: int, *, tls: Path, identity: str | None = None,
-                  password: str | None = None) -> Path:
+def deploy_config(
+    tmp: Path, name: str, port: int, *, tls: Path, identity: str | None = None, password: str | None = None
+) -> Path:
     """A deploy/zenoh-<name>.json5 with its paths under `tmp`, the given port and credentials."""
     text = (DEPLOY / f"zenoh-{name}.json5").read_text()
     text = text.replace("/etc/vtrack/tls/", f"{tls}/").replace("/etc/vtrack/", f"{tmp}/")
@@ -74,13 +77,23 @@ class Network:
         return deploy_config(self.tmp, "ground", self.port, tls=tls or self.tls, password=password)
 
     def vehicle(self, identity: str, password: str | None = None) -> Path:
-        return deploy_config(self.tmp, "vehicle", self.port, tls=self.tls, identity=identity,
-                             password=password or PASSWORDS[identity])
+        return deploy_config(
+            self.tmp,
+            "vehicle",
+            self.port,
+            tls=self.tls,
+            identity=identity,
+            password=password or PASSWORDS[identity],
+        )
 
 
 def _make_certs(out: Path, *vehicles: str) -> None:
-    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(out), *vehicles], check=True,
-                   capture_output=True, timeout=60)
+    subprocess.run(
+        ["bash", str(DEPLOY / "make-certs.sh"), str(out), *vehicles],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +103,17 @@ def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
     _make_certs(net.tls, "crawler1", "crawler2")
     _make_certs(net.untrusted, "crawler1")
     (tmp / "zenoh-users.txt").write_text("".join(f"{user}:{pw}\n" for user, pw in PASSWORDS.items()))
-    router = zenoh.open(zenoh.Config.from_file(str(deploy_config(tmp, "router", net.port, tls=net.tls))))
+    router_config = deploy_config(tmp, "router", net.port, tls=net.tls)
+    router = subprocess.Popen(
+        [sys.executable, "-m", "vtrack.cli.main", "router", "--zenoh-config", str(router_config)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert router.stdout is not None and "listening on tls/127.0.0.1" in router.stdout.readline(), (
+        router.stderr.read() if router.stderr else ""
+    )
 
     def handler(kind: str, payload: bytes) -> dict[str, Any]:
         net.calls.append((kind, payload))
@@ -109,8 +132,9 @@ def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
     publisher = threading.Thread(target=publish, daemon=True)
     try:
         assert api.start(wait_s=10.0), f"the vehicle could not join the router: {api.last_error}"
-        api.publish_status({"t": 0.0, "state": "IDLE", "previous": "IDLE", "reason": "started",
-                            "trajectory_id": None})
+        api.publish_status(
+            {"t": 0.0, "state": "IDLE", "previous": "IDLE", "reason": "started", "trajectory_id": None}
+        )
         publisher.start()
         yield net
     finally:
@@ -118,15 +142,17 @@ def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
         if publisher.is_alive():
             publisher.join()
         api.close()
-        router.close()
+        router.send_signal(signal.SIGTERM)
+        assert router.wait(timeout=20) == 0
 
 
 def cli(*argv: str) -> int:
     return main([*argv, "--timeout", "2"])
 
 
-def test_the_ground_station_may_upload_and_stop(network: Network, tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_ground_station_may_upload_and_stop(
+    network: Network, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "line.csv"
     path.write_text(TRAJECTORY)
     before = len(network.calls)
@@ -139,7 +165,8 @@ def test_the_ground_station_may_upload_and_stop(network: Network, tmp_path: Path
 
 
 def test_another_authenticated_identity_cannot_upload_or_stop_but_may_watch(
-        network: Network, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    network: Network, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "line.csv"
     path.write_text(TRAJECTORY)
     other = str(network.vehicle("crawler2"))  # a valid certificate and password, not the ground station's
@@ -159,7 +186,8 @@ def test_another_authenticated_identity_cannot_upload_or_stop_but_may_watch(
 
 
 def test_a_client_without_credentials_is_refused_at_connection(
-        network: Network, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    network: Network, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     ground = network.ground().read_text()
     no_certificate = tmp_path / "no-cert.json5"
     text = _replace(ground, "enable_mtls: true", "enable_mtls: false")
@@ -207,14 +235,18 @@ def test_a_vehicle_cannot_pose_as_another(network: Network) -> None:
     try:
         seen: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         ground.declare_subscriber("vtrack/crawler1/telemetry", lambda s: seen.put(s.payload.to_bytes()))
-        impostor.declare_queryable("vtrack/crawler3/command",
-                                   lambda q: q.reply(q.key_expr, b'{"accepted":true}'))
+        impostor.declare_queryable(
+            "vtrack/crawler3/command", lambda q: q.reply(q.key_expr, b'{"accepted":true}')
+        )
         impostor.liveliness().declare_token("vtrack/crawler3/alive")
         for _ in range(20):
             impostor.put("vtrack/crawler1/telemetry", b'{"state":"FORGED"}')
         assert list(ground.get("vtrack/crawler3/command", payload=b'{"command":"stop"}', timeout=1.0)) == []
-        assert [str(r.ok.key_expr) for r in ground.liveliness().get("vtrack/*/alive", timeout=1.0)
-                if r.ok is not None] == ["vtrack/crawler1/alive"]
+        assert [
+            str(r.ok.key_expr)
+            for r in ground.liveliness().get("vtrack/*/alive", timeout=1.0)
+            if r.ok is not None
+        ] == ["vtrack/crawler1/alive"]
         genuine = [seen.get(timeout=2.0) for _ in range(10)]  # the real vehicle's telemetry still flows
         assert all(b"FORGED" not in sample for sample in genuine)
     finally:

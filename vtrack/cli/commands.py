@@ -50,6 +50,8 @@ def run_status(args: argparse.Namespace) -> int:
     vehicle = check_vehicle_id(args.vehicle)
     with Ground.from_args(args) as ground:
         status = ground.ask(vehicle, "status")
+        if status.get("state") in (None, "UNKNOWN"):  # no state change yet: the telemetry says
+            status = ground.states([vehicle]).get(vehicle, status)
     print(json.dumps(status) if args.json else format_status(vehicle, status))
     return EXIT_OK
 

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     """Print the fleet."""
     with Ground.from_args(args) as ground:
         vehicles = ground.live_vehicles()
-        statuses = {key.split("/")[1]: status for key, status in ground.get_all("vtrack/*/status")}
+        statuses = ground.states(vehicles)
     if not vehicles:
         raise CliError("no live vehicle on the zenoh network", EXIT_UNREACHABLE)
     if args.json:

@@ -14,6 +14,7 @@ import json
 import math
 import queue
 import re
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -210,6 +211,35 @@ class Ground:
         listing = ", ".join(live) if live else "none"
         return CliError(f"no vehicle {vehicle_id!r} on the zenoh network (live vehicles: {listing})",
                         EXIT_UNREACHABLE)
+
+    def states(self, vehicle_ids: list[str]) -> dict[str, dict[str, Any]]:
+        """Each vehicle's latest status; from its telemetry where the status is not known yet.
+
+        A vehicle service answers a get on `status` with its latest state change, which does not
+        exist before the first one ({"state": "UNKNOWN"}); its telemetry (20 Hz) always has the state.
+        """
+        wanted = set(vehicle_ids)
+        found = {key.split("/")[1]: status for key, status in self.get_all("vtrack/*/status")
+                 if key.split("/")[1] in wanted and status.get("state") not in (None, "UNKNOWN")}
+        missing = wanted - set(found)
+        if missing:
+            inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+            subscriber = self.subscribe("vtrack/*/telemetry", inbox)
+            deadline = time.monotonic() + self.timeout
+            try:
+                while missing and (remaining := deadline - time.monotonic()) > 0:
+                    try:
+                        key, payload = inbox.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    vehicle = key.split("/")[1]
+                    if vehicle in missing:
+                        sample = decode_json(payload, key)
+                        found[vehicle] = {k: sample.get(k) for k in ("t", "state", "reason", "trajectory_id")}
+                        missing.discard(vehicle)
+            finally:
+                subscriber.undeclare()
+        return found
 
     def subscribe(self, key_expr: str, inbox: queue.SimpleQueue[tuple[str, bytes]]) -> zenoh.Subscriber:
         """Queue (key, payload bytes) of every sample on `key_expr`; undeclared when the session closes."""

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -261,10 +262,16 @@ def format_summary(path: str | Path, summary: RunSummary) -> list[str]:
 
 
 def rerun_binary() -> str:
-    """The venv's rerun viewer (beside this Python), else the one on PATH."""
-    beside = Path(sys.executable).with_name("rerun")
-    if beside.is_file():
-        return str(beside)
+    """rerun-sdk's viewer binary itself, else a `rerun` on PATH.
+
+    Not the venv's `rerun` script: that is a Python wrapper that would leave the viewer running when
+    it is terminated.
+    """
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        bundled = Path(spec.origin).with_name("rerun")
+        if bundled.is_file():
+            return str(bundled)
     found = shutil.which("rerun")
     if found is None:
         raise CliError("the rerun viewer is not installed (pip install rerun-sdk==0.41.0)", EXIT_ERROR)
@@ -301,7 +308,11 @@ def _view(args: argparse.Namespace, recording: Recording) -> int:
             return child.wait()
         except KeyboardInterrupt:
             child.terminate()
-            child.wait()
+            try:
+                child.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
             return EXIT_OK
 
 
