@@ -1,7 +1,11 @@
 """The CAN side of the service: the bus from python-can's configuration, receipt-stamped frames, reopening.
 
-A python-can Notifier thread hands every received frame to a listener that stamps it with the loop's
-clock (time.monotonic based) and queues it; the loop drains the queue once per cycle. A bus error (an
+A python-can Notifier thread hands every received frame to a listener that stamps it with its receipt
+time on the loop's clock (time.monotonic based) and queues it; the loop drains the queue once per cycle.
+The receipt time is the interface's own receive timestamp (SocketCAN and udp_multicast take it from
+the kernel, on the wall clock) moved to the loop clock, so a frame that arrived while this process was
+not scheduled still carries the time it arrived; a bus without such timestamps (any value more than
+MAX_STAMP_AGE_S old or in the future) gets the time the listener saw it. A bus error (an
 exception from the bus, or a bus-off error frame) is reported, the bus is shut down and reopened with
 exponential backoff by a supervisor thread; meanwhile `healthy` is False and the loop brakes.
 `--can-log` records all traffic, both directions, through python-can's Logger (format by extension),
@@ -26,6 +30,7 @@ log = logging.getLogger(__name__)
 
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit of a bus-off error frame
 LOG_SUFFIXES = (".blf", ".asc", ".log")
+MAX_STAMP_AGE_S = 1.0
 
 Stamped = tuple[float, can.Message]
 
@@ -168,7 +173,9 @@ class CanIO:
             if msg.arbitration_id & CAN_ERR_BUSOFF:
                 self._bus_failed("bus-off error frame")
             return
-        self._rx.put((self._clock(), msg))
+        now = self._clock()
+        stamp = msg.timestamp - (time.time() - now)  # the bus's receive time on the loop clock
+        self._rx.put((stamp if now - MAX_STAMP_AGE_S <= stamp <= now else now, msg))
         if self._can_log is not None:
             self._can_log.put(msg)
 

@@ -129,6 +129,7 @@ class ControlLoop:
         self._uploads = 0
         self._t_start = 0.0
         self._t_last = 0.0
+        self._changed_at = 0.0
         self._next_heartbeat: float | None = None
         self._newest_rx: float | None = None
         self._belts = (0.0, 0.0)  # last measured (left, right)
@@ -303,6 +304,7 @@ class ControlLoop:
         if state is self.state and not force:
             return
         self._previous_state, self.state, self.reason = self.state, state, reason
+        self._changed_at = now
         self.state_changes += 1
         self._unconverged_since = None
         prefix = "FAULT: " if state is BridgeState.FAULT else ""
@@ -482,7 +484,7 @@ class ControlLoop:
     def status(self) -> dict[str, Any]:
         """The `status` message: the latest state change."""
         return {
-            "t": self._t_last, "state": self.state.name, "previous": self._previous_state.name,
+            "t": self._changed_at, "state": self.state.name, "previous": self._previous_state.name,
             "reason": self.reason, "trajectory_id": self.trajectory_id,
         }
 

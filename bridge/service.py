@@ -9,6 +9,7 @@ zenoh worker (it can be 10 MB) and only its acceptance runs in the loop thread, 
 from __future__ import annotations
 
 import concurrent.futures
+import gc
 import logging
 import queue
 import sys
@@ -64,7 +65,6 @@ class Service:
         self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[dict[str, Any]]]] = (
             queue.SimpleQueue())
         self._stop = threading.Event()
-        self.scheduler = Scheduler(config.period_s, clock=self.clock)
 
     def request_stop(self) -> None:
         """Ask the loop to brake and exit (safe from a signal handler)."""
@@ -127,34 +127,38 @@ class Service:
         """Cycle until stopped; then brake for BRAKE_ON_EXIT_S, flush and close. Returns the exit code."""
         previous_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        gc.collect()
+        gc.freeze()  # start-up objects (modules, zenoh, rerun) leave the collector: shorter pauses
+        scheduler = Scheduler(self.config.period_s, clock=self.clock)  # deadline 0: now
         try:
-            self._cycle_until_stopped()
+            self._cycle_until_stopped(scheduler)
             self.notifier.stopping(f"stopping: braking ({self.loop.state.name})")
             log.info("stopping: braking the crawler")
             self.loop.command(b'{"command": "stop"}', self.clock())
             brake_until = self.clock() + BRAKE_ON_EXIT_S
             while self.clock() < brake_until:
-                self._cycle(serve=False)
+                self._cycle(scheduler, serve=False)
+            self.api.publish_status(self._with_wall(self.loop.status()))
         finally:
             sys.setswitchinterval(previous_interval)
             self.close()
         return 0
 
-    def _cycle_until_stopped(self) -> None:
+    def _cycle_until_stopped(self, scheduler: Scheduler) -> None:
         telemetry_every = max(1, round(self.config.rate_hz / self.config.zenoh.telemetry_hz))
         interval = watchdog_interval_s()
         watchdog_every = max(1, int(interval * self.config.rate_hz)) if interval else 0
         seen_changes = self.loop.state_changes
         cycle = 0
         while not self._stop.is_set():
-            self._cycle(serve=True)
+            self._cycle(scheduler, serve=True)
             cycle += 1
             if self.loop.state_changes != seen_changes:
                 seen_changes = self.loop.state_changes
                 self.api.publish_status(self._with_wall(self.loop.status()))
                 self.notifier.status(self._status_line())
             if cycle % telemetry_every == 0:
-                self.loop.timing = self.scheduler.stats()
+                self.loop.timing = scheduler.stats()
                 self.api.publish_telemetry(self._with_wall(self.loop.telemetry(self.clock())))
             if watchdog_every and cycle % watchdog_every == 0:
                 self.notifier.watchdog()
@@ -164,8 +168,8 @@ class Service:
         message["wall"] = time.time() - (self.clock() - message["t"])
         return message
 
-    def _cycle(self, *, serve: bool) -> None:
-        now = self.scheduler.wait()
+    def _cycle(self, scheduler: Scheduler, *, serve: bool) -> None:
+        now = scheduler.wait()
         loop = self.loop
         if serve:
             self._serve_requests(now)
@@ -177,8 +181,8 @@ class Service:
         for frame in frames:
             frame.timestamp = stamp
         self.can.send(frames)
-        self.scheduler.done(loop.latency_s)
-        loop.period_ms = 1e3 * self.scheduler.latest_period_s
+        scheduler.done(loop.latency_s)
+        loop.period_ms = 1e3 * scheduler.latest_period_s
         events, paths = loop.drain_events()
         if self.recorder is not None:
             assert loop.last_cycle is not None

@@ -79,6 +79,27 @@ def test_frames_are_stamped_with_the_loop_clock_and_drained_in_order() -> None:
         crawler.shutdown()
 
 
+def test_frames_keep_the_bus_receive_time_and_bogus_timestamps_fall_back_to_receipt() -> None:
+    channel = f"vtrack-stamp-{uuid.uuid4().hex}"
+    clock_base = time.monotonic()
+    io = CanIO(default_config().can, clock=lambda: time.monotonic() - clock_base,
+               bus_factory=lambda: can.Bus(interface="virtual", channel=channel))
+    crawler = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        io.start()
+        sent_wall = time.time() - 0.3  # as if the kernel had received it 0.3 s ago
+        for can_id, stamp in ((0x200, sent_wall), (0x201, 0.0)):
+            crawler.send(can.Message(arbitration_id=can_id, data=b"\x01", is_extended_id=False,
+                                     timestamp=stamp))
+        (t_kernel, _), (t_bogus, _) = _drain(io, 2)
+        now = time.monotonic() - clock_base
+        assert now - 0.3 - 0.05 < t_kernel < now - 0.3 + 0.05, "the bus's receive time, on the loop clock"
+        assert now - 0.05 < t_bogus <= now, "a timestamp from 1970 is replaced by the time of receipt"
+    finally:
+        io.stop()
+        crawler.shutdown()
+
+
 def test_bus_error_is_reported_and_the_bus_reopened_with_backoff() -> None:
     channel = f"vtrack-err-{uuid.uuid4().hex}"
     opened: list[can.BusABC] = []

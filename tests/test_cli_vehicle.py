@@ -62,9 +62,10 @@ class ScriptedVehicle:
             vehicle_id, self._handle, config_factory=lambda: zenoh_config("client", connect=[endpoint])
         )
 
-    def start(self) -> None:
+    def start(self, *, announce: bool = True) -> None:
         assert self.api.start(wait_s=10.0), self.api.last_error
-        self.set_state("IDLE", None, "started")
+        if announce:
+            self.set_state("IDLE", None, "started")
         self._spawn(self._tick, name="ticker")
 
     def close(self) -> None:
@@ -293,6 +294,20 @@ def test_watch_count_prints_that_many_samples_of_that_vehicle_only(
         assert lines[1] == "pose      x +1.500 m  y -0.250 m  theta +28.6 deg"
         assert "virtual   measured  x - m  y - m  tread - m" in lines
         assert "belts     cmd L +0.190 R +0.210 m/s DRIVE  speed L +0.180 R +0.200 m/s" in lines
+
+
+def test_before_its_first_state_change_a_vehicles_state_comes_from_its_telemetry(
+    router: str, vehicles: dict[str, ScriptedVehicle], capsys: pytest.CaptureFixture[str]
+) -> None:
+    quiet = ScriptedVehicle("crawler7", router)
+    quiet.start(announce=False)  # its status queryable answers {"state": "UNKNOWN"}
+    try:
+        assert vtrack(router, "status", "--vehicle", "crawler7") == 0
+        assert capsys.readouterr().out.startswith("crawler7: IDLE (started) at t=")
+        assert vtrack(router, "fleet") == 0
+        assert "crawler7  IDLE" in capsys.readouterr().out
+    finally:
+        quiet.close()
 
 
 @pytest.mark.parametrize(

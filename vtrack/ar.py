@@ -194,7 +194,7 @@ class RecursiveAR:
         out = []
         for _ in range(k):
             prediction = intercept
-            for a, v in zip(theta, lags, strict=False):
+            for a, v in zip(theta, lags, strict=False):  # theta may end with the intercept
                 prediction += a * v
             prediction = min(hi, max(lo, prediction))
             lags = [prediction, *lags[:-1]]

@@ -21,9 +21,15 @@ pseudo-measurement of v_ox ((v_l + v_r)/2) and omega ((v_r - v_l)/gauge): tracks
 anchor the filter when nothing better arrives; they are stored for Eq. 6. The ground-speed sensor
 measures (v_ox, v_oy) (quality 0 frames are skipped and do not count as the sensor being alive;
 lower quality inflates the noise). Pose fixes come late: `pose(t, ...)` takes the time the fix refers
-to, the filter compares it with its own estimate at that time (interpolated in a ring buffer,
-shifted by every correction made since) and applies that innovation to the current state (the
-usual delayed-measurement approximation), heading residual wrapped.
+to (the caller subtracts the localiser's latency), the filter compares it with its own estimate at
+that time (interpolated in a ring buffer, shifted by every correction made since) and applies that
+innovation to the current state (the usual delayed-measurement approximation), heading residual
+wrapped. The first fix sets the pose outright: before it the heading is unknown, and through the
+accelerometer's world-frame slope term the EKF could otherwise believe a wrong heading.
+
+On filterpy: the filter is a filterpy ExtendedKalmanFilter whose predict_x is this motion model
+(it also sets the Jacobian F and Q); the update is filterpy.kalman.update (Joseph form) on the
+stacked, gated measurement.
 
 Cost. Measurements are queued and fused when `estimate(t)` is called: all samples within one
 `batch_window` share one predict and one stacked update (a sensor's samples in a batch are
@@ -32,8 +38,10 @@ sensor's part of the innovation is Mahalanobis-gated (chi-square at gate_probabi
 prior before the update; rejections are counted per sensor.
 
 Out-of-order data: a sample older than the filter time by at most late_tolerance is applied at
-the filter time (no predicting back); older ones are dropped and counted as rejected and late.
-Non-finite samples are rejected and counted; a non-finite time raises NonFiniteError.
+the filter time (no predicting back); older ones are dropped and counted as rejected and late
+(pose fixes: older than the ring buffer). Non-finite samples are rejected and counted; a
+non-finite time raises NonFiniteError. A required sensor is stale when its newest sample's own
+timestamp (for the pose: the time the fix refers to) is older than its timeout.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 
 from vtrack.ar import IntegratedAR
-from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.errors import VtrackError
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
 from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
 
@@ -41,7 +41,8 @@ class PredictorConfig:
     """Settings of SphereArPredictor (SI units; steps are calls to `update`, one per control cycle).
 
     min_information is a bound on |h| = |w| * sqrt(1 + x_o'^2 + y_o'^2) in mixed units
-    (m/s for the slip components, rad/s for w), above the noise of the estimated velocities.
+    (m/s for the slip components, rad/s for w), above the noise of the estimated velocities; while
+    hold_while_straight is on, |h| >= |w| >= omega_min already implies it.
     """
 
     order: int = 3
@@ -95,8 +96,8 @@ class SphereArPredictor:
     """The paper's prediction of the virtual robot: sphere projection and AR models (Section 4)."""
 
     def __init__(self, config: PredictorConfig, initial: VirtualRobot) -> None:
-        if not all(math.isfinite(v) for v in (initial.x, initial.y, initial.tread)):
-            raise NonFiniteError(f"initial virtual robot must be finite, got {initial!r}")
+        if initial.tread <= 0.0:
+            raise VtrackError(f"initial virtual robot needs a tread > 0 to steer, got {initial.tread!r} m")
         self._config = config
         self._initial = initial
         self._track = SphereTrack()
