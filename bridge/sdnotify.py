@@ -22,8 +22,11 @@ class Notifier:
         self._address: str | bytes = ""
         if address:
             self._address = "\0" + address[1:] if address.startswith("@") else address
-            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            # Non-blocking: a service manager that does not read must never stall the control loop.
+            kind = socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+            self._sock = socket.socket(socket.AF_UNIX, kind)
         self._last_status = ""
+        self.dropped = 0
 
     @property
     def enabled(self) -> bool:
@@ -31,11 +34,14 @@ class Notifier:
         return self._sock is not None
 
     def notify(self, *assignments: str) -> bool:
-        """Send one datagram of newline-separated assignments; False (logged once per error) on failure."""
+        """Send one datagram of newline-separated assignments without ever blocking; False on failure."""
         if self._sock is None:
             return False
         try:
             self._sock.sendto("\n".join(assignments).encode(), self._address)
+        except BlockingIOError:
+            self.dropped += 1  # the manager's queue is full; the next one will do
+            return False
         except OSError as exc:
             log.warning("sd_notify to %r failed: %s", self._address, exc)
             return False

@@ -24,6 +24,9 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from vtrack.metrics import desired_at
+from vtrack.trajectory import Trajectory
+
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 
@@ -32,6 +35,13 @@ def free_tcp_port() -> int:
     """A loopback TCP port free right now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    """A UDP port free right now (each bench's multicast bus gets its own)."""
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.bind(("::", 0))
         return s.getsockname()[1]
 
 
@@ -66,6 +76,19 @@ def read_truth(path: str | Path) -> dict[str, np.ndarray]:
     return columns
 
 
+def truth_errors(truth: dict[str, np.ndarray], trajectory: Trajectory, accepted_wall: float) -> np.ndarray:
+    """Position errors (m) of the true vehicle centre against a world-frame trajectory at the same time.
+
+    The trajectory's t = 0 is its acceptance, given as Unix time (the `wall` of the TRACKING status) and
+    placed on the simulation's timeline through the truth CSV's wall column; the rows cover the
+    trajectory's duration.
+    """
+    t0 = float(np.interp(accepted_wall, truth["wall"], truth["t"]))
+    rows = (truth["t"] >= t0) & (truth["t"] <= t0 + trajectory.duration)
+    desired = desired_at(trajectory.arrays(), truth["t"][rows] - t0)
+    return np.hypot(truth["x"][rows] - desired["x"], truth["y"][rows] - desired["y"])
+
+
 class Bench:
     """vtrack-sim and vtrack-bridge as processes; a zenoh client to upload, command and watch."""
 
@@ -77,16 +100,20 @@ class Bench:
         bridge_args: Sequence[str] = (),
         can_port: int | None = None,
         vehicle_id: str = "crawler1",
+        bridge_env: dict[str, str] | None = None,
+        zenoh_bridge: dict[str, Any] | None = None,
     ) -> None:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.truth_path = self.workdir / "truth.csv"
         self.vehicle_id = vehicle_id
         self.zenoh_port = free_tcp_port()
-        self.can_port = can_port if can_port is not None else 20000 + os.getpid() % 20000
+        self.can_port = can_port if can_port is not None else free_udp_port()
         self.env = {**os.environ, **udp_can_env(self.can_port), "PYTHONPATH": str(ROOT)}
         self._sim_args = list(sim_args)
         self._bridge_args = list(bridge_args)
+        self._bridge_env = dict(bridge_env or {})
+        self._zenoh_bridge = zenoh_bridge
         self.sim: subprocess.Popen[bytes] | None = None
         self.bridge: subprocess.Popen[bytes] | None = None
         self.session: zenoh.Session | None = None
@@ -95,19 +122,25 @@ class Bench:
         self.status: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self.latest: dict[str, Any] = {}
 
-    def _spawn(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+    def _spawn(self, name: str, argv: list[str],
+               extra_env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 (closed in close())
         self._logs.append(log)
-        return subprocess.Popen(argv, env=self.env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        return subprocess.Popen(argv, env={**self.env, **(extra_env or {})}, cwd=ROOT, stdout=log,
+                                stderr=subprocess.STDOUT)
 
     def start_sim(self) -> None:
         launcher = "from sim.cli import main; raise SystemExit(main())"
         self.sim = self._spawn("sim", [sys.executable, "-c", launcher, *self._sim_args,
                                        "--truth", str(self.truth_path)])
 
-    def start_bridge(self) -> None:
+    def start_bridge(self, *, connect: bool = True) -> None:
+        """Start vtrack-bridge; its zenoh peer listens on `zenoh_port` unless `zenoh_bridge` says otherwise.
+
+        connect: open the test's client session to it (False when the bridge is itself a client).
+        """
         zenoh_file = self.workdir / "zenoh-bridge.json5"
-        zenoh_file.write_text(json.dumps({
+        zenoh_file.write_text(json.dumps(self._zenoh_bridge or {
             "mode": "peer",
             "listen": {"endpoints": [f"tcp/127.0.0.1:{self.zenoh_port}"]},
             "scouting": {"multicast": {"enabled": False}},
@@ -115,11 +148,13 @@ class Bench:
         self.bridge = self._spawn("bridge", [
             sys.executable, "-m", "bridge", "--vehicle-id", self.vehicle_id,
             "--zenoh-config", str(zenoh_file), *self._bridge_args,
-        ])
-        self.session = self._connect()
-        prefix = f"vtrack/{self.vehicle_id}"
-        self.session.declare_subscriber(f"{prefix}/telemetry", lambda s: self.telemetry.put(_json(s)))
-        self.session.declare_subscriber(f"{prefix}/status", lambda s: self.status.put(_json(s)))
+        ], self._bridge_env)
+        if connect:
+            self.attach(zenoh_client_config(self.zenoh_port))
+
+    def attach(self, config: zenoh.Config | None = None) -> None:
+        """Open the test's zenoh session (retrying while it fails) and follow telemetry and status."""
+        self.session = self._connect(config or zenoh_client_config(self.zenoh_port))
 
     def start(self) -> Bench:
         """The simulator first (it is the crawler), then the bridge, then the zenoh client."""
@@ -127,16 +162,27 @@ class Bench:
         self.start_bridge()
         return self
 
-    def _connect(self, timeout: float = 30.0) -> zenoh.Session:
+    def _connect(self, config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
         end = time.monotonic() + timeout
         while True:
             try:
-                return zenoh.open(zenoh_client_config(self.zenoh_port))
+                session = zenoh.open(config)
+                break
             except zenoh.ZError:
                 self._check_alive()
                 if time.monotonic() > end:
                     raise
                 time.sleep(0.1)
+        prefix = f"vtrack/{self.vehicle_id}"
+        session.declare_subscriber(f"{prefix}/telemetry", lambda s: self.telemetry.put(_json(s)))
+        session.declare_subscriber(f"{prefix}/status", lambda s: self.status.put(_json(s)))
+        return session
+
+    def detach(self) -> None:
+        """Close the test's zenoh session."""
+        if self.session is not None:
+            self.session.close()
+            self.session = None
 
     def _check_alive(self) -> None:
         for name, proc in (("sim", self.sim), ("bridge", self.bridge)):
@@ -194,9 +240,7 @@ class Bench:
         return read_truth(self.truth_path)
 
     def close(self) -> None:
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        self.detach()
         for proc in (self.bridge, self.sim):
             if proc is not None and proc.poll() is None:
                 proc.terminate()

@@ -59,6 +59,14 @@ def test_without_a_service_manager_everything_is_a_no_op(monkeypatch: pytest.Mon
     assert not notifier.enabled and not notifier.ready("IDLE") and not notifier.watchdog()
 
 
+def test_a_manager_that_does_not_read_never_blocks_the_sender(path_socket: tuple[str, socket.socket]) -> None:
+    address, _ = path_socket  # nobody reads: the queue (net.unix.max_dgram_qlen) fills up
+    notifier = Notifier(address)
+    results = [notifier.watchdog() for _ in range(2000)]
+    assert results[0] and not results[-1] and notifier.dropped > 0
+    notifier.close()
+
+
 def test_vanished_socket_is_survived(tmp_path: Path) -> None:
     notifier = Notifier(str(tmp_path / "gone.sock"))
     assert notifier.watchdog() is False

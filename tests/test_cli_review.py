@@ -171,6 +171,29 @@ def test_summary_of_the_vehicle_services_own_recording(
     assert out[7] == "faults       none"
 
 
+def test_summary_of_a_run_that_never_tracked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "idle.rrd"
+    rec = rr.RecordingStream("vtrack")
+    rec.save(path)
+    rec.send_columns(
+        "belt/cmd/left",
+        indexes=[rr.TimeColumn("vehicle_time", duration=[0.5, 1.5])],
+        columns=rr.Scalars.columns(scalars=[0.0, 0.0]),
+    )
+    rec.flush()
+    rec.disconnect()
+    assert main(["review", str(path), "--summary"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"recording    {path}",
+        "vehicle      ?   strategy ?",
+        "duration     1.00 s of vehicle time (0.50 to 1.50 s)",
+        "states       none recorded",
+        "error        no tracking-error samples",
+        "faults       none",
+        "events       0",
+    ]
+
+
 def test_bad_recordings_and_options_are_one_line_errors(
     tmp_path: Path, recording: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

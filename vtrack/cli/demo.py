@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import socket
 import sys
 import time
 from pathlib import Path
@@ -19,6 +20,8 @@ from typing import Any
 from vtrack.cli.errors import EXIT_REFUSED, CliError
 
 DEFAULT_LOG_DIR = Path("runs")
+VIEWER_PORT = 9876  # rerun's default gRPC port
+VIEWER_TIMEOUT_S = 3.0  # after rr.spawn's own wait for the port
 
 
 def add_parser(subparsers: Any) -> None:
@@ -56,8 +59,22 @@ class _Pacer:
             time.sleep(ahead)
 
 
+def _wait_for_viewer(port: int, timeout_s: float) -> None:
+    """Wait until a rerun viewer accepts connections on 127.0.0.1:port, else raise CliError."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            if time.monotonic() >= deadline:
+                raise CliError(f"--viewer: no rerun viewer answers on 127.0.0.1:{port} after {timeout_s:g} s "
+                               f"(no display? run without --viewer and open the recording later)") from None
+            time.sleep(0.2)
+
+
 def _stream_to_viewer(recorder: Any) -> None:
-    """Tee the recorder's stream to a live viewer as well as its file.
+    """Tee the recorder's stream to a live viewer (spawned, or the one already running) and its file.
 
     bridge.recorder.Recorder has no option for a second sink, so this replaces its stream's sinks
     (file + gRPC) right after construction, before anything but the recording's name and properties
@@ -67,9 +84,9 @@ def _stream_to_viewer(recorder: Any) -> None:
 
     from bridge.recorder import blueprint
 
-    rr.spawn(connect=False)
     stream = recorder._rec  # private: see the docstring
-    stream.set_sinks(rr.FileSink(recorder.path), rr.GrpcSink(), default_blueprint=blueprint())
+    stream.set_sinks(rr.FileSink(recorder.path), rr.GrpcSink(f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"),
+                     default_blueprint=blueprint())
     stream.send_recording_name(recorder.path.stem)
     recorder._send_properties()
 
@@ -116,6 +133,14 @@ def _demo(args: argparse.Namespace) -> int:
         fixed = (robot.x, robot.y, robot.tread)
         print(f"fixed controller: x_o' = {robot.x:+.4f} m, y_o' = {robot.y:+.4f} m, T' = {robot.tread:.4f} m "
               f"(identified from {cycles} cycles of a calibration run on concrete)")
+    if args.viewer:
+        import rerun as rr
+
+        from vtrack.cli.review import rerun_binary
+
+        rr.spawn(port=VIEWER_PORT, connect=False, executable_path=rerun_binary(),
+                 recording=rr.RecordingStream("vtrack-viewer"))  # spawn only: no data goes through it
+        _wait_for_viewer(VIEWER_PORT, VIEWER_TIMEOUT_S)
     vehicle_id = default_config().vehicle_id
     args.log_dir.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(recording_path(args.log_dir, vehicle_id), vehicle_id=vehicle_id,

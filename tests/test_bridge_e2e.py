@@ -1,0 +1,194 @@
+"""End to end: `vtrack-sim` and `vtrack-bridge` as two processes on a udp_multicast CAN bus, driven over
+zenoh, with systemd's notification protocol on a real AF_UNIX datagram socket; the simulator's ground
+truth CSV is the judge."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from rerun.chunk import RrdReader
+
+from bridge.testbench import Bench, truth_errors
+from vtrack.paths import figure_eight, line
+from vtrack.payload import trajectory_to_payload
+
+pytestmark = pytest.mark.slow
+
+
+class ServiceManager:
+    """systemd's side of sd_notify: a bound AF_UNIX datagram socket read continuously by a thread."""
+
+    def __init__(self, address: str) -> None:
+        self.address = address
+        self.messages: list[str] = []
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(address)
+        self._sock.settimeout(0.1)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.messages.append(self._sock.recv(4096).decode())
+            except TimeoutError:
+                continue
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._sock.close()
+
+
+@pytest.fixture
+def manager(tmp_path: Path) -> Iterator[ServiceManager]:
+    service_manager = ServiceManager(str(tmp_path / "notify.sock"))
+    yield service_manager
+    service_manager.close()
+
+
+def _status_until(bench: Bench, state: str, timeout: float = 10.0) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        status = bench.status.get(timeout=max(0.01, end - time.monotonic()))
+        if status["state"] == state:
+            return status
+    raise TimeoutError(state)
+
+
+def _speed_after(truth: dict[str, np.ndarray], wall: float) -> float:
+    """The true speed of the vehicle centre at Unix time `wall`."""
+    i = int(np.searchsorted(truth["wall"], wall))
+    return float(math.hypot(truth["vx"][i], truth["vy"][i]))
+
+
+def test_figure_eight_over_zenoh_to_finished_then_sigterm_brakes_and_exits_0(
+    tmp_path: Path, manager: ServiceManager
+) -> None:
+    trajectory = figure_eight(1.5, 0.3)
+    env = {"NOTIFY_SOCKET": manager.address, "WATCHDOG_USEC": "400000"}
+    with Bench(tmp_path, bridge_args=["--log-dir", str(tmp_path)], bridge_env=env) as bench:
+        bench.start()
+        bench.wait_ready()
+        assert bench.upload(trajectory_to_payload(trajectory))["accepted"]
+        accepted = _status_until(bench, "TRACKING")
+        end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 20.0)
+        assert end["state"] == "FINISHED", end["reason"]
+        errors = truth_errors(bench.truth(), trajectory, accepted["wall"])
+        rms = float(np.sqrt(np.mean(errors**2)))
+        print(f"\ne2e figure-eight on concrete over udp_multicast: RMS {1e3 * rms:.1f} mm, "
+              f"max {1e3 * errors.max():.1f} mm ({errors.size} truth rows); loop {end['loop']}")
+        assert errors.size > 100 * trajectory.duration * 0.9
+        assert rms < 0.03
+
+        # Now moving again; SIGTERM must brake the crawler (not leave it to the firmware's timeout).
+        assert bench.upload(trajectory_to_payload(line(2.0, 0.3)) | {"frame": "vehicle"})["accepted"]
+        bench.wait_telemetry(lambda s: s["state"] == "TRACKING" and s["v_ox"] > 0.25, 10.0)
+        sent = bench.kill_bridge(signal.SIGTERM)
+        assert bench.bridge is not None and bench.bridge.wait(10) == 0
+        time.sleep(0.5)
+        truth = bench.truth()
+    assert _speed_after(truth, sent) > 0.25
+    stopped = _speed_after(truth, sent + 0.2)
+    print(f"speed 0.2 s after SIGTERM: {stopped:.3f} m/s")
+    assert stopped < 0.02, "braked by the bridge within 0.2 s (the firmware's own timeout alone takes longer)"
+
+    notes = list(manager.messages)
+    assert notes[0].startswith("READY=1\nSTATUS=IDLE")
+    statuses = [n for n in notes if n.startswith("STATUS=")]
+    assert any("TRACKING" in n for n in statuses) and any("FINISHED" in n for n in statuses)
+    assert sum(n == "WATCHDOG=1" for n in notes) > 20, "WATCHDOG=1 every 0.2 s from the loop"
+    assert any(n.startswith("STOPPING=1") for n in notes)
+    # The recording was flushed and closed: it reads back, with the run in it.
+    (recording,) = tmp_path.glob("crawler1-*.rrd")
+    entities = {chunk.entity_path for chunk in RrdReader(recording).stream().to_chunks()}
+    assert {"/world/path/desired", "/error/position", "/events"} <= entities
+
+
+def test_sigkill_mid_run_the_firmware_brakes_within_250_ms(tmp_path: Path) -> None:
+    with Bench(tmp_path) as bench:
+        bench.start()
+        bench.wait_ready()
+        assert bench.upload(trajectory_to_payload(line(3.0, 0.3)))["accepted"]
+        bench.wait_telemetry(lambda s: s["state"] == "TRACKING" and s["v_ox"] > 0.25, 15.0)
+        killed = bench.kill_bridge(signal.SIGKILL)
+        assert bench.bridge is not None and bench.bridge.wait(5) == -signal.SIGKILL
+        time.sleep(0.8)
+        truth = bench.truth()
+    before = _speed_after(truth, killed)
+    rows = truth["wall"] > killed
+    speed = np.hypot(truth["vx"][rows], truth["vy"][rows])
+    wall = truth["wall"][rows]
+    braking = wall[np.flatnonzero(speed < before - 0.02)[0]] - killed
+    stopped = wall[np.flatnonzero(speed < 0.01)[0]] - killed
+    print(f"\nSIGKILL at {before:.3f} m/s: braking after {1e3 * braking:.0f} ms, standstill after "
+          f"{1e3 * stopped:.0f} ms")
+    assert before > 0.25
+    assert braking <= 0.25, "the firmware's 200 ms command timeout brakes the crawler"
+    assert stopped < 0.5
+
+
+def test_zenoh_unreachable_mid_run_control_goes_on(tmp_path: Path) -> None:
+    """The bridge is a zenoh client of a router the test holds; the router goes away mid-run."""
+    router_port = Bench(tmp_path / "probe").zenoh_port
+
+    def router() -> zenoh.Session:
+        config = zenoh.Config()
+        config.insert_json5("mode", '"router"')
+        config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{router_port}"]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        return zenoh.open(config)
+
+    client = {"mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{router_port}"]},
+              "scouting": {"multicast": {"enabled": False}}}
+    trajectory = figure_eight(1.2, 0.3)
+    hub = router()
+    try:
+        with Bench(tmp_path, zenoh_bridge=client) as bench:
+            bench.zenoh_port = router_port
+            bench.start_sim()
+            bench.start_bridge()
+            bench.wait_ready()
+            assert bench.upload(trajectory_to_payload(trajectory))["accepted"]
+            accepted = _status_until(bench, "TRACKING")
+            bench.detach()
+            hub.close()  # zenoh is gone: no router, no ground station
+            time.sleep(trajectory.duration + 3.0)
+            hub = router()
+            bench.attach()  # the bridge's client session comes back by itself
+            final = bench.wait_telemetry(lambda s: True, 15.0)
+            truth = bench.truth()
+            log = (tmp_path / "bridge.log").read_text()
+    finally:
+        hub.close()
+    assert final["state"] == "FINISHED" and "TRACKING -> FINISHED" in log
+    errors = truth_errors(truth, trajectory, accepted["wall"])
+    print(f"\nzenoh gone mid-run: FINISHED anyway, RMS {1e3 * float(np.sqrt(np.mean(errors**2))):.1f} mm")
+    assert float(np.sqrt(np.mean(errors**2))) < 0.03
+
+
+@pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(),
+                    reason="no SocketCAN vcan0 interface on this machine (the kernel has no vcan module)")
+def test_figure_eight_on_socketcan_vcan0(tmp_path: Path) -> None:
+    trajectory = figure_eight(1.5, 0.3)
+    with Bench(tmp_path) as bench:
+        bench.env.update(CAN_INTERFACE="socketcan", CAN_CHANNEL="vcan0", CAN_CONFIG="{}")
+        bench.start()
+        bench.wait_ready()
+        assert bench.upload(trajectory_to_payload(trajectory))["accepted"]
+        accepted = _status_until(bench, "TRACKING")
+        end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 20.0)
+        errors = truth_errors(bench.truth(), trajectory, accepted["wall"])
+    assert end["state"] == "FINISHED"
+    assert float(np.sqrt(np.mean(errors**2))) < 0.03
