@@ -74,9 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         load_zenoh_config(args.zenoh_config)  # refuse a bad file now; it is read again per attempt
         service = Service(config, zenoh_config=lambda: load_zenoh_config(args.zenoh_config),
                           log_dir=args.log_dir, can_log=args.can_log)
-    except (ConfigError, ZenohConfigError, VtrackError) as exc:
-        return _fail(str(exc), EXIT_USAGE)
-    except CanOpenError as exc:
+    except (ConfigError, ZenohConfigError, VtrackError, CanOpenError) as exc:  # CanOpenError: --can-log
         return _fail(str(exc), EXIT_USAGE)
     except OSError as exc:
         return _fail(f"{exc.filename or ''}: {exc.strerror}", EXIT_USAGE)
@@ -85,14 +83,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.getLogger(__name__).info("signal %s: stopping", signal.Signals(signum).name)
         service.request_stop()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        service.start()
-    except CanOpenError as exc:
-        service.close()
-        return _fail(str(exc), EXIT_BUS)
-    except OSError as exc:
-        service.close()
-        return _fail(f"cannot create the log directory {args.log_dir!r}: {exc.strerror}", EXIT_USAGE)
-    return service.run()
+        try:
+            service.start()
+        except CanOpenError as exc:
+            service.close()
+            return _fail(str(exc), EXIT_BUS)
+        except OSError as exc:
+            service.close()
+            return _fail(f"cannot create the log directory {args.log_dir!r}: {exc.strerror}", EXIT_USAGE)
+        return service.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from vtrack.errors import VtrackError
+from vtrack.strategies import STRATEGY_NAMES
 from vtrack.vehicle import VehicleParams
 
-STRATEGIES = ("naive", "pure-pursuit", "fixed", "ekf-icr", "predicted", "oracle")
+# "oracle" needs the simulator's ground truth: lockstep runs only, not the service.
+STRATEGIES = tuple(name for name in STRATEGY_NAMES if name != "oracle")
 
 
 class ConfigError(VtrackError):

@@ -100,7 +100,7 @@ class Lockstep:
         self.sim = Simulator(sim_config)
         name = strategy_name or self.config.strategy
         robot = fixed_robot or VirtualRobot(*self.config.fixed_robot)
-        strategy = make_strategy(name, self.config.vehicle, fixed_robot=robot if name == "fixed" else None)
+        strategy = make_strategy(name, self.config.vehicle, fixed_robot=robot)
         self.loop = ControlLoop(self.config, strategy=strategy)
         self._oracle = getattr(strategy.source, "set_truth", None)
         self.recorder = recorder

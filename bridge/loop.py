@@ -98,14 +98,12 @@ def _number(value: float) -> float | None:
 class ControlLoop:
     """One vehicle's tracking loop. Not thread-safe: one thread calls everything except `prepare_upload`."""
 
-    def __init__(self, config: BridgeConfig, *, strategy: Strategy | None = None,
-                 fixed_robot: VirtualRobot | None = None) -> None:
+    def __init__(self, config: BridgeConfig, *, strategy: Strategy | None = None) -> None:
+        """`strategy` defaults to the configuration's (bridge.strategy, with [fixed] for "fixed")."""
         self.config = config
         vehicle = config.vehicle
-        if strategy is None:
-            robot = fixed_robot or VirtualRobot(*config.fixed_robot)
-            strategy = make_strategy(config.strategy, vehicle, fixed_robot=robot)
-        self.strategy = strategy
+        self.strategy = strategy or make_strategy(config.strategy, vehicle,
+                                                  fixed_robot=VirtualRobot(*config.fixed_robot))
         s = config.sensors
         self.estimator = StateEstimator(EstimatorConfig(
             gauge=vehicle.gauge,
@@ -143,7 +141,7 @@ class ControlLoop:
         self.period_ms = 1e3 * config.period_s  # this cycle's measured period, set by the shell
         # This cycle's outputs.
         self._estimate: Estimate | None = None
-        self._robot: VirtualRobot = self.strategy.source.update(Motion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        self._robot = VirtualRobot(0.0, 0.0, vehicle.gauge)  # until the estimator has converged
         self._measured: VirtualRobot | None = None
         self._cmd = (0.0, 0.0, Mode.COAST)  # (left, right, mode)
         self._saturated = False
@@ -385,7 +383,7 @@ class ControlLoop:
 
     def accept_upload(self, prepared: PreparedUpload, now: float) -> dict[str, Any]:
         """Start a prepared trajectory now (replacing any running one), or refuse leaving it undisturbed."""
-        refusal = prepared.error or self._not_ready()
+        refusal = prepared.error or self.not_ready()
         if refusal is not None:
             self._events.append(Event(now, "WARN", f"upload refused: {refusal}", "refused"))
             log.warning("upload refused: %s", refusal)
@@ -412,7 +410,8 @@ class ControlLoop:
         """Parse, validate and start a trajectory in one go (lockstep runs and tests): the JSON reply."""
         return self.accept_upload(self.prepare_upload(payload), now)
 
-    def _not_ready(self) -> str | None:
+    def not_ready(self) -> str | None:
+        """Why an upload would be refused right now (None: it would be accepted if valid)."""
         if self.state in (BridgeState.STOPPED, BridgeState.FAULT):
             return f"the vehicle is {self.state.name} ({self.reason}); send a reset command first"
         estimate = self._estimate
@@ -504,6 +503,7 @@ class ControlLoop:
             "reason": self.reason,
             "trajectory_id": self.trajectory_id,
             "progress": self.progress,
+            "ready": self.not_ready() is None,
             "x": _number(pose.x), "y": _number(pose.y), "theta": _number(pose.theta),
             "v_ox": _number(estimate.v_ox) if estimate else 0.0,
             "v_oy": _number(estimate.v_oy) if estimate else 0.0,

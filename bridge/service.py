@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import zenoh
@@ -25,10 +25,12 @@ import zenoh
 from bridge.can_io import CanIO, CanLog
 from bridge.config import BridgeConfig
 from bridge.loop import ControlLoop, PreparedUpload
-from bridge.recorder import Recorder, recording_path
 from bridge.scheduler import Scheduler
 from bridge.sdnotify import Notifier, watchdog_interval_s
 from bridge.zenoh_api import ZenohApi, default_config
+
+if TYPE_CHECKING:
+    from bridge.recorder import Recorder
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +113,9 @@ class Service:
         log.info("CAN bus open: %s", self.can.channel_info)
         if self._log_dir is not None:
             self._log_dir.mkdir(parents=True, exist_ok=True)
+            # rerun (with pyarrow) costs ~65 MB resident: it is loaded only when recording.
+            from bridge.recorder import Recorder, recording_path
+
             path = recording_path(self._log_dir, self.config.vehicle_id)
             self.recorder = Recorder(path, vehicle_id=self.config.vehicle_id,
                                      strategy=self.loop.strategy.name, batch_s=self.config.log.batch_s)

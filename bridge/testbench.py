@@ -208,9 +208,8 @@ class Bench:
         raise TimeoutError(f"no telemetry satisfied the condition in {timeout} s; latest: {self.latest}")
 
     def wait_ready(self, timeout: float = 60.0) -> dict[str, Any]:
-        """Until the estimator has converged (uploads are accepted from then on)."""
-        return self.wait_telemetry(lambda s: (s.get("estimator") or {}).get("converged")
-                                   and not s["estimator"]["stale"], timeout)
+        """Until the bridge reports itself ready for an upload (sensors fresh, estimator converged)."""
+        return self.wait_telemetry(lambda s: s.get("ready"), timeout)
 
     def wait_state(self, states: Iterable[str], timeout: float) -> dict[str, Any]:
         wanted = set(states)

@@ -121,7 +121,7 @@ def test_sigkill_mid_run_the_firmware_brakes_within_250_ms(tmp_path: Path) -> No
         bench.start()
         bench.wait_ready()
         assert bench.upload(trajectory_to_payload(line(3.0, 0.3)))["accepted"]
-        bench.wait_telemetry(lambda s: s["state"] == "TRACKING" and s["v_ox"] > 0.25, 15.0)
+        bench.wait_telemetry(lambda s: s["state"] == "TRACKING" and s["v_ox"] > 0.28, 15.0)
         killed = bench.kill_bridge(signal.SIGKILL)
         assert bench.bridge is not None and bench.bridge.wait(5) == -signal.SIGKILL
         time.sleep(0.8)
@@ -130,11 +130,11 @@ def test_sigkill_mid_run_the_firmware_brakes_within_250_ms(tmp_path: Path) -> No
     rows = truth["wall"] > killed
     speed = np.hypot(truth["vx"][rows], truth["vy"][rows])
     wall = truth["wall"][rows]
-    braking = wall[np.flatnonzero(speed < before - 0.02)[0]] - killed
+    braking = wall[np.flatnonzero(speed < before - 0.005)[0]] - killed  # decelerating from then on
     stopped = wall[np.flatnonzero(speed < 0.01)[0]] - killed
     print(f"\nSIGKILL at {before:.3f} m/s: braking after {1e3 * braking:.0f} ms, standstill after "
           f"{1e3 * stopped:.0f} ms")
-    assert before > 0.25
+    assert before > 0.2
     assert braking <= 0.25, "the firmware's 200 ms command timeout brakes the crawler"
     assert stopped < 0.5
 

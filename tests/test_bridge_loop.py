@@ -38,15 +38,15 @@ PERIOD = default_config().period_s
 
 def ready(ls: Lockstep, timeout: float = 5.0) -> Lockstep:
     """Step until the estimator has converged (uploads are accepted from then on)."""
-    while ls.loop.telemetry(ls.t)["estimator"] is None or not ls.loop.telemetry(ls.t)["estimator"]["converged"]:
+    while ls.loop.not_ready() is not None:
         ls.step()
         assert ls.t < timeout, "the estimator did not converge"
     return ls
 
 
 def test_figure_eight_on_concrete_is_followed_to_finished(tmp_path: Path) -> None:
-    recorder = Recorder(tmp_path / "crawler1-20260101T000000Z.rrd", vehicle_id="crawler1", strategy="predicted",
-                        batch_s=0.05)
+    recorder = Recorder(tmp_path / "crawler1-20260101T000000Z.rrd", vehicle_id="crawler1",
+                        strategy="predicted", batch_s=0.05)
     trajectory = figure_eight(2.0, 0.3)
     with Lockstep(CONCRETE, default_config(), "predicted", recorder=recorder) as ls:
         ready(ls)
@@ -54,14 +54,16 @@ def test_figure_eight_on_concrete_is_followed_to_finished(tmp_path: Path) -> Non
         assert reply["accepted"] and reply["duration"] == pytest.approx(trajectory.duration)
         result = ls.run(ls.t + trajectory.duration + 10.0)
     recorder.close()
-    print(f"\nfigure-eight on concrete, predicted: RMS {1e3 * result.rms_m:.1f} mm, max {1e3 * result.max_m:.1f} mm, "
-          f"heading RMS {result.heading_rms_rad:.3f} rad, {result.speed_factor:.0f}x real time")
+    print(f"\nfigure-eight on concrete, predicted: RMS {1e3 * result.rms_m:.1f} mm, "
+          f"max {1e3 * result.max_m:.1f} mm, heading RMS {result.heading_rms_rad:.3f} rad, "
+          f"{result.speed_factor:.0f}x real time")
     assert result.completed and result.final_state == "FINISHED" and not result.faults
     assert result.rms_m < 0.03
     assert [s for _, s in result.states] == ["IDLE", "TRACKING", "FINISHED"]
     # The recording holds the run: desired path, the accepted upload and the state change, the errors.
     entities = {chunk.entity_path for chunk in RrdReader(recorder.path).stream().to_chunks()}
-    assert {"/world/path/desired", "/world/path/actual", "/error/position", "/sphere/beta", "/events"} <= entities
+    expected = {"/world/path/desired", "/world/path/actual", "/error/position", "/sphere/beta", "/events"}
+    assert expected <= entities
 
 
 @pytest.mark.parametrize("strategy", ["naive", "pure-pursuit", "fixed", "ekf-icr", "oracle"])
@@ -100,8 +102,9 @@ def _bad_payloads(good: dict) -> list[tuple[str, object, str]]:
     def turning(v: float, omega: float) -> dict:
         """A consistent circle at speed v and yaw rate omega."""
         r = v / omega
-        return {"samples": {"t": t.tolist(), "v": [v] * n, "omega": [omega] * n, "theta": (omega * t).tolist(),
-                            "x": (r * np.sin(omega * t)).tolist(), "y": (r * (1 - np.cos(omega * t))).tolist()}}
+        phase = omega * t
+        return {"samples": {"t": t.tolist(), "v": [v] * n, "omega": [omega] * n, "theta": phase.tolist(),
+                            "x": (r * np.sin(phase)).tolist(), "y": (r * (1 - np.cos(phase))).tolist()}}
 
     return [
         ("NaN", samples(v=[*s["v"][:5], math.nan, *s["v"][6:]]), "finite"),
@@ -111,7 +114,8 @@ def _bad_payloads(good: dict) -> list[tuple[str, object, str]]:
         ("too fast", samples(v=[1.5] * n), "speed limit"),
         ("yaw rate beyond the vehicle", turning(0.9, 9.0), "yaw-rate limit"),
         ("alpha infeasible", turning(slow, 1.0), "Eq. 11"),
-        ("inconsistent", samples(y=[*s["y"][:50], *(np.asarray(s["y"][50:]) + 0.5).tolist()]), "inconsistent"),
+        ("inconsistent", samples(y=[*s["y"][:50], *(np.asarray(s["y"][50:]) + 0.5).tolist()]),
+         "inconsistent"),
         ("malformed JSON", '{"samples": {"t": [0, 1,', "malformed JSON at line 1 column"),
         ("wrong types", samples(t="soon"), "must be a list of numbers"),
         ("too many samples", {"samples": {k: [0.0] * 100_001 for k in s}}, "100000"),
@@ -148,7 +152,8 @@ def test_vehicle_frame_upload_starts_at_the_current_pose() -> None:
         relative = trajectory_to_payload(line(0.6, 0.3)) | {"frame": "vehicle"}
         assert ls.upload(relative)["accepted"]
         start = ls.loop.trajectory.start
-        assert (start.x, start.y, start.theta) == pytest.approx((pose["x"], pose["y"], pose["theta"]), abs=0.02)
+        expected = (pose["x"], pose["y"], pose["theta"])
+        assert (start.x, start.y, start.theta) == pytest.approx(expected, abs=0.02)
         end = ls.loop.trajectory.end
         assert math.hypot(end.x - start.x, end.y - start.y) == pytest.approx(0.6, abs=1e-3)
         assert ls.run(ls.t + 10.0).completed
@@ -303,8 +308,8 @@ def test_telemetry_is_strict_json_with_the_documented_keys() -> None:
         ls.upload(trajectory_to_payload(circle(0.8, 0.3)))
         ls.run(ls.t + 2.0)
         sample = json.loads(json.dumps(ls.loop.telemetry(ls.t), allow_nan=False))
-    for key in ("t", "state", "trajectory_id", "progress", "x", "y", "theta", "v_ox", "v_oy", "omega",
-                "virtual", "error", "cmd", "belt", "loop"):
+    for key in ("t", "state", "trajectory_id", "progress", "ready", "x", "y", "theta", "v_ox", "v_oy",
+                "omega", "virtual", "error", "cmd", "belt", "loop"):
         assert key in sample, key
     assert sample["state"] == "TRACKING" and 0.0 < sample["progress"] < 1.0
     assert set(sample["virtual"]["predicted"]) == {"x", "y", "tread"}
@@ -312,5 +317,19 @@ def test_telemetry_is_strict_json_with_the_documented_keys() -> None:
     assert set(sample["error"]) == {"x", "y", "theta"} and set(sample["cmd"]) >= {"left", "right"}
     assert set(sample["belt"]) == {"left", "right"}
     assert set(sample["loop"]) >= {"period_jitter_ms_p99", "latency_ms", "overruns"}
-    assert TrackSpeeds.__name__  # the belts come from TrackSpeeds frames
     assert sample["belt"]["left"] != 0.0 and sample["cmd"]["mode"] == "DRIVE"
+
+
+def test_a_bus_error_is_a_fault_braking_in_the_same_cycle() -> None:
+    with Lockstep(CONCRETE, default_config(), "predicted", transport="direct") as ls:
+        ready(ls)
+        ls.upload(trajectory_to_payload(circle(0.8, 0.3)))
+        ls.run(ls.t + 1.0)
+        ls.loop.note_bus(False, "CanOperationError: bus-off")  # what the service's CanIO reports
+        ls.step()
+        assert ls.loop.state is BridgeState.FAULT and "bus-off" in ls.loop.reason
+        assert Mode(ls.loop.last_cycle.mode) is Mode.BRAKE
+        ls.loop.note_bus(True)  # reopened: still FAULT until a reset
+        ls.run(ls.t + 0.5)
+        assert ls.loop.state is BridgeState.FAULT
+        assert ls.command({"command": "reset"})["state"] == "IDLE"

@@ -51,6 +51,7 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of tracking (default 60)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate (default 100 Hz)")
     parser.add_argument("--baseline", type=float, default=10.0, help="seconds of the bare baseline loop")
+    parser.add_argument("--no-recording", action="store_true", help="run the bridge without --log-dir")
     args = parser.parse_args()
     period = 1.0 / args.rate
 
@@ -59,25 +60,28 @@ def main() -> int:
 
     laps = args.duration * 0.3 / (2 * math.pi) + 0.5
     payload = trajectory_to_payload(circle(1.0, 0.3, laps=laps)) | {"frame": "vehicle"}
-    with tempfile.TemporaryDirectory(prefix="vtrack-bench-") as tmp, Bench(
-        tmp, bridge_args=["--rate", str(args.rate), "--log-dir", tmp, "--log-level", "WARNING"]
-    ) as bench:
-        bench.start()
-        assert bench.bridge is not None
-        bench.wait_ready()
-        reply = bench.upload(payload)
-        print(f"upload: {reply}", flush=True)
-        if not reply.get("accepted"):
-            return 1
-        print(f"tracking for {args.duration:g} s ...", flush=True)
-        end = time.monotonic() + args.duration
-        peak_rss = 0.0
-        while time.monotonic() < end:
-            peak_rss = max(peak_rss, rss_mb(bench.bridge.pid))
-            bench.next_telemetry(timeout=1.0)
-        latest = bench.latest
+    with tempfile.TemporaryDirectory(prefix="vtrack-bench-") as tmp:
+        recording = [] if args.no_recording else ["--log-dir", tmp]
+        bench = Bench(tmp, bridge_args=["--rate", str(args.rate), "--log-level", "WARNING", *recording])
+        with bench:
+            bench.start()
+            assert bench.bridge is not None
+            bench.wait_ready()
+            reply = bench.upload(payload)
+            print(f"upload: {reply}", flush=True)
+            if not reply.get("accepted"):
+                return 1
+            what = "without recording" if args.no_recording else "recording"
+            print(f"tracking for {args.duration:g} s, {what} ...", flush=True)
+            end = time.monotonic() + args.duration
+            peak_rss = 0.0
+            while time.monotonic() < end:
+                peak_rss = max(peak_rss, rss_mb(bench.bridge.pid))
+                bench.next_telemetry(timeout=1.0)
+            latest = bench.latest
     loop = latest.get("loop", {})
     window = min(args.duration, 6000 * period)
+
     def ms(key: str) -> str:
         return f"{loop.get(key, math.nan):.3f}"
 

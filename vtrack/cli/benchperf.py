@@ -180,8 +180,8 @@ def perf_report() -> str:
     sim_speed = SIM_ALONE_SECONDS / sim_wall
     lines += [
         "",
-        "(estimation = the estimator's measurement updates during read plus its estimate; frame decoding "
-        "and the state machine are outside the three phases.)",
+        "(estimation = the estimator's measurement updates during read plus its estimate; frame",
+        "decoding and the state machine are outside the three phases.)",
         "",
         "| speed | measured | target |",
         "|---|---|---|",
