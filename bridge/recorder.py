@@ -28,6 +28,7 @@ APPLICATION_ID = "vtrack"
 TIMELINE = "vehicle_time"
 _LEVELS = {"INFO": rr.TextLogLevel.INFO, "WARN": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
 _STOP = object()
+FLUSH_TIMEOUT_S = 3.0  # a batch reaches a healthy file in milliseconds; longer means the sink is stuck
 
 
 def recording_path(log_dir: str | Path, vehicle_id: str, when: datetime | None = None) -> Path:
@@ -123,7 +124,9 @@ class Recorder:
         strategy: str,
         batch_s: float = 0.5,
         max_queue: int = 100_000,
+        viewer_url: str | None = None,
     ) -> None:
+        """`viewer_url` (e.g. rerun+http://127.0.0.1:9876/proxy) also streams the run to a live viewer."""
         self.path = Path(path)
         self._batch_s = batch_s
         self._max_queue = max_queue
@@ -135,7 +138,11 @@ class Recorder:
         self.failed: str | None = None
         self._rec = rr.RecordingStream(APPLICATION_ID)
         try:
-            self._rec.save(self.path, default_blueprint=blueprint())
+            if viewer_url is None:
+                self._rec.save(self.path, default_blueprint=blueprint())
+            else:
+                self._rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(viewer_url),
+                                    default_blueprint=blueprint())
         except (RuntimeError, OSError) as exc:
             self._fail(f"cannot write {self.path}: {exc}")
         else:
@@ -179,7 +186,8 @@ class Recorder:
                 self._rec.flush(timeout_sec=timeout_s)
             except RuntimeError as exc:
                 self._fail(str(exc))
-        self._rec.disconnect()
+        if self.failed is None:
+            self._rec.disconnect()  # (a failed sink can make this wait; the stream is just dropped then)
 
     def _fail(self, reason: str) -> None:
         if self.failed is None:
@@ -218,7 +226,7 @@ class Recorder:
         try:
             action()
             if flush:
-                self._rec.flush(timeout_sec=10.0)
+                self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         except (RuntimeError, OSError, ValueError) as exc:
             self._fail(str(exc))
 

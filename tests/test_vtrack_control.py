@@ -237,3 +237,30 @@ def test_pure_pursuit_regulates_speed_on_tight_arcs():
 def _pose_at(trajectory: Trajectory, t: float) -> tuple[float, float, float]:
     point = trajectory.sample(t)
     return point.x, point.y, point.theta
+
+
+def test_pure_pursuit_keeps_time_on_a_timed_trajectory():
+    # A 0.25 m circle is inside the 0.3 m regulation radius: regulation slows it to ~0.25 m/s, and the
+    # speed profile alone leaves it ever further behind the clock; the along-track feedback catches up.
+    trajectory = paths.circle(0.25, 0.3)
+    rows, last = closed_loop(RegulatedPurePursuit(), trajectory, IDEAL, IDEAL)
+    assert last.finished and rows[-1, 0] < trajectory.duration + 0.1
+    timed_rms = np.sqrt(np.mean(rows[:, 1] ** 2))
+    assert timed_rms < 0.035
+    untimed = RegulatedPurePursuit(max_along_speed=1e-9)  # the speed profile alone, no timekeeping
+    rows_untimed, _ = closed_loop(untimed, trajectory, IDEAL, IDEAL)
+    assert np.sqrt(np.mean(rows_untimed[:, 1] ** 2)) > 5.0 * timed_rms
+
+
+def test_pure_pursuit_progress_never_falls_behind_the_clock_and_its_feedback_is_bounded():
+    trajectory = paths.line(3.0, 0.3)
+    controller = RegulatedPurePursuit(max_along_speed=0.1)
+    out = controller.command(trajectory, 5.0, ORIGIN, IDEAL)  # 1.3 m behind the clock's point
+    clock = trajectory.sample(5.0)
+    assert controller.progress == pytest.approx(clock.x, abs=0.01)
+    assert out.command.v_ref == pytest.approx(clock.v + 0.1)
+    ahead = trajectory.sample(6.0)
+    out = controller.command(trajectory, 5.0, Pose2D(ahead.x, 0.0, 0.0), IDEAL)  # 0.3 m ahead
+    assert out.command.v_ref == pytest.approx(clock.v - 0.1)
+    with pytest.raises(VtrackError, match="along_gain"):
+        RegulatedPurePursuit(along_gain=0.0)

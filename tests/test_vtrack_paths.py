@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -122,7 +123,8 @@ def test_waypoints_slow_down_where_the_legs_are_short():
 
 def test_waypoints_respect_min_radius_so_alpha_stays_feasible():
     limits = TrajectoryLimits.from_vehicle(DEFAULT_VEHICLE)
-    tight = paths.through_waypoints(SQUARE, 0.4, limits)
+    # Without the yaw-acceleration bound the short default clothoids reach the tight arc's curvature.
+    tight = paths.through_waypoints(SQUARE, 0.4, dataclasses.replace(limits, max_yaw_accel=None))
     with pytest.raises(InfeasibleError, match=r"Eq\. 11"):
         check_feasible(tight, 0.15)  # radius 0.065 m < 0.15 m
     safe = paths.through_waypoints(SQUARE, 0.4, limits, min_radius=0.19)
@@ -173,3 +175,29 @@ def test_generated_trajectories_pass_a_strict_consistency_check(radius, speed, l
     for trajectory in (paths.circle(radius, speed, laps), paths.figure_eight(size, speed)):
         a = trajectory.arrays()
         Trajectory.from_samples(**a, limits=strict)  # re-validate, 1 mm / 1 mrad
+
+
+def test_waypoint_corners_keep_the_yaw_acceleration_the_belts_can_follow():
+    limits = TrajectoryLimits.from_vehicle(DEFAULT_VEHICLE)
+    assert limits.max_yaw_accel is not None
+    square = [[0.0, 0.0], [1.5, 0.0], [1.5, 1.5], [0.0, 1.5], [0.0, 0.0]]
+    a = check_profile(paths.through_waypoints(square, 0.4, limits, min_radius=0.2), 0.4)
+    yaw_accel = np.abs(np.diff(a["omega"]) / np.diff(a["t"]))
+    assert yaw_accel.max() <= limits.max_yaw_accel * 1.01
+    # Same speed and the same tight arcs: the clothoids got longer, the corners did not get wider.
+    assert a["v"].max() == pytest.approx(0.4)
+    assert np.abs(a["omega"] / a["v"]).max() == pytest.approx(1 / 0.2, rel=1e-3)
+    unbounded = paths.through_waypoints(square, 0.4, dataclasses.replace(limits, max_yaw_accel=None),
+                                        min_radius=0.2).arrays()
+    assert np.abs(np.diff(unbounded["omega"]) / np.diff(unbounded["t"])).max() > 2.0 * limits.max_yaw_accel
+
+
+def test_waypoint_corners_are_slowed_before_their_clothoids_begin():
+    limits = TrajectoryLimits(max_speed=1.0, max_yaw_rate=8.0, max_lateral_accel=0.4, max_yaw_accel=3.0)
+    zigzag = [[0.0, 0.0], [1.0, 0.0], [1.0, 0.3], [2.0, 0.3]]
+    a = check_profile(paths.through_waypoints(zigzag, 0.4, limits), 0.4)
+    turning = np.abs(a["omega"]) > 1e-9
+    # The corners' speed is reached on the legs and held through clothoids and arc: the yaw
+    # acceleration is then v^2 d(kappa)/ds only, which the clothoid length bounds.
+    assert np.ptp(a["v"][turning]) < 1e-3
+    assert np.abs(np.diff(a["omega"]) / np.diff(a["t"])).max() <= 3.0 * 1.01

@@ -153,8 +153,13 @@ def test_limits_from_vehicle():
     assert limits.max_yaw_rate == pytest.approx(8.0)
     assert limits.max_lateral_accel == pytest.approx(0.25 * 9.80665)
     assert limits.max_samples == 100_000
+    # A quarter of the belts' 2 m/s^2 spent on T'_max / 2 = 0.7 gauges: the other belt moves the opposite way.
+    assert limits.max_yaw_accel == pytest.approx(0.25 * 2.0 / (0.7 * 0.5))
     with pytest.raises(TrajectoryError, match="max_yaw_rate"):
         TrajectoryLimits(max_speed=1.0, max_yaw_rate=-1.0, max_lateral_accel=1.0)
+    with pytest.raises(TrajectoryError, match="max_yaw_accel"):
+        TrajectoryLimits(max_speed=1.0, max_yaw_rate=1.0, max_lateral_accel=1.0, max_yaw_accel=math.nan)
+    assert TrajectoryLimits(max_speed=1.0, max_yaw_rate=1.0, max_lateral_accel=1.0).max_yaw_accel is None
 
 
 def test_transformed_expresses_a_vehicle_frame_trajectory_in_the_world():

@@ -8,6 +8,7 @@ constant robot identified beforehand; the paper's method feeds it a predicted ro
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -106,12 +107,16 @@ class VirtualRobotController:
 
     x_o_bound clips the robot's x_o' (default: half the track contact length, where quasi-static
     friction keeps the instantaneous centre of rotation); trajectories checked with
-    `check_feasible(trajectory, x_o_bound)` then never need the alpha clip.
+    `check_feasible(trajectory, x_o_bound)` then never need the alpha clip (without drift).
+
+    drift (an extension of Eq. 11, see `altered_heading`): called every cycle for the lateral drift
+    v_drift (m/s) to crab against, e.g. a parameter source's `drift`; None is the paper's Eq. 11.
     """
 
     def __init__(self, gains: KanayamaGains = DEFAULT_GAINS, vehicle: VehicleParams = DEFAULT_VEHICLE, *,
                  x_o_bound: float | None = None, max_belt_accel: float | None = None,
-                 end_tolerance: float = DEFAULT_END_TOLERANCE, dt_alpha: float = DEFAULT_DT_ALPHA) -> None:
+                 end_tolerance: float = DEFAULT_END_TOLERANCE, dt_alpha: float = DEFAULT_DT_ALPHA,
+                 drift: Callable[[], float] | None = None) -> None:
         bound = 0.5 * vehicle.track_length if x_o_bound is None else x_o_bound
         checked = {"x_o_bound": bound, "end_tolerance": end_tolerance, "dt_alpha": dt_alpha}
         if max_belt_accel is not None:
@@ -125,6 +130,7 @@ class VirtualRobotController:
         self.max_belt_accel = max_belt_accel
         self.end_tolerance = end_tolerance
         self.dt_alpha = dt_alpha
+        self.drift = drift
         self._last: tuple[float, float, float] | None = None  # (t, right, left) of the previous command
 
     def reset(self) -> None:
@@ -136,7 +142,10 @@ class VirtualRobotController:
             raise VtrackError(f"virtual tread must be > 0 to steer (paper Eq. 18), got {robot.tread!r} m")
         x_o = min(self.x_o_bound, max(-self.x_o_bound, robot.x))
         y_o = robot.y
-        target, point, clipped = target_values(trajectory, t, x_o, y_o, self.dt_alpha, MAX_SIN_ALPHA)
+        drift = 0.0 if self.drift is None else self.drift()
+        if not math.isfinite(drift):
+            raise NonFiniteError(f"lateral drift must be finite, got {drift!r}")
+        target, point, clipped = target_values(trajectory, t, x_o, y_o, self.dt_alpha, MAX_SIN_ALPHA, drift)
         ox, oy = rotate(pose.theta, x_o, y_o)
         v_ref, omega_ref = kanayama_values(target[0], target[1], target[2], target[3], target[4],
                                            pose.x + ox, pose.y + oy, pose.theta, self.gains)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -109,10 +109,13 @@ def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: T
     """A smooth timed path through `points` (expressed in the frame `start`), beginning at the first.
 
     Corners are rounded by circular arcs entered and left through clothoids (curvature linear in
-    arc length over `transition` m, so yaw rate and belt speeds change smoothly). The arc radius is
-    the one at which `speed` keeps within the lateral-acceleration and yaw-rate limits, shrunk where
-    the legs are too short (each corner may use half of a shared leg); the speed then drops in that
-    corner to what its curvature allows, with acceleration-limited ramps. No arc is tighter than
+    arc length over at least `transition` m, so yaw rate and belt speeds change smoothly). The arc
+    radius is the one at which `speed` keeps within the lateral-acceleration and yaw-rate limits,
+    shrunk where the legs are too short (each corner may use half of a shared leg); the speed then
+    drops to what that corner's curvature allows, reached before its first clothoid and held to the
+    end of its last (acceleration-limited ramps on the legs). With limits.max_yaw_accel the clothoids
+    are lengthened so that d(omega)/dt = v^2 d(kappa)/ds stays within it at that speed (belts that
+    can follow the corner). No arc is tighter than
     `min_radius` (set it above the bound on x_o' so the altered heading of paper Eq. 11 exists:
     |x_o'| < radius). The legs between corners lie exactly on the lines between the waypoints.
     """
@@ -126,19 +129,34 @@ def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: T
     wanted = max(min_radius, speed**2 / limits.max_lateral_accel, speed / limits.max_yaw_rate)
     n_legs = len(legs)
     tangents = [0.0] * (n_legs + 1)  # distance from waypoint k to where its corner meets the legs
-    corners = [(0.0, 1.0, 1.0, 0.0)] * (n_legs + 1)  # (length, arc, ramp, curvature) of the corner at k
+    # (length, arc, ramp, curvature, speed) of the corner at k
+    corners = [(0.0, 1.0, 1.0, 0.0, math.inf)] * (n_legs + 1)
+
+    def corner_speed(radius: float) -> float:
+        """The speed through a corner of this radius: `speed`, capped by the limits with a margin."""
+        return min(speed, _LIMIT_MARGIN * math.sqrt(limits.max_lateral_accel * radius),
+                   _LIMIT_MARGIN * limits.max_yaw_rate * radius)
+
+    def ramp_length(radius: float, turn: float) -> float:
+        """Clothoid length: `transition`, or the length keeping v^2 / (radius ramp) <= max_yaw_accel."""
+        shortest = min(transition, radius * turn)
+        if limits.max_yaw_accel is None:
+            return shortest
+        return max(shortest, corner_speed(radius) ** 2 / (radius * limits.max_yaw_accel))
+
     for k in range(1, n_legs):
         turn = math.remainder(headings[k] - headings[k - 1], 2.0 * math.pi)
         if abs(turn) >= 1e-9:
             # A corner may use half of a leg it shares with another corner, all of an end leg.
             room = min(lengths[k - 1] * (1.0 if k == 1 else 0.5),
                        lengths[k] * (1.0 if k == n_legs - 1 else 0.5))
-            tangents[k], corners[k] = _fit_corner(k, turn, room, wanted, max(min_radius, 1e-3), transition)
-    pieces = []  # (length, arc, ramp, curvature): the legs' straight parts (curvature 0) and the corners
+            tangents[k], corner = _fit_corner(k, turn, room, wanted, max(min_radius, 1e-3), ramp_length)
+            corners[k] = (*corner, corner_speed(1.0 / abs(corner[3])))
+    pieces = []  # (length, arc, ramp, curvature, speed): the legs' straight parts and the corners
     for k in range(n_legs):
-        pieces.append((max(0.0, lengths[k] - tangents[k] - tangents[k + 1]), 1.0, 1.0, 0.0))
+        pieces.append((max(0.0, lengths[k] - tangents[k] - tangents[k + 1]), 1.0, 1.0, 0.0, math.inf))
         pieces.append(corners[k + 1])
-    length, arc, ramp, peak = (np.array(column) for column in zip(*pieces, strict=True))
+    length, arc, ramp, peak, piece_speed = (np.array(column) for column in zip(*pieces, strict=True))
     ends = np.cumsum(length)
     starts = ends - length
     # Grid points on every curvature kink (piece and clothoid ends) make the heading integral exact,
@@ -150,23 +168,25 @@ def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: T
     theta = headings[0] + _integral(kappa, s)
     dx, dy = _displacements(theta, s)
     x, y = pts[0][0] + dx, pts[0][1] + dy
-    with np.errstate(divide="ignore"):  # straight pieces: no cap
-        curvature = np.abs(kappa) / _LIMIT_MARGIN
-        cap = np.minimum(np.sqrt(limits.max_lateral_accel / curvature), limits.max_yaw_rate / curvature)
-    return _timed(s, x, y, theta, kappa, np.minimum(speed, cap), dt=dt, start=start, v_min=v_min,
-                  accel=accel, limits=limits)
+    # A grid point on a piece boundary takes the lower speed of both pieces: corners start at their speed.
+    after = np.minimum(np.searchsorted(ends, s, side="right"), len(pieces) - 1)
+    cap = np.minimum(piece_speed[piece], piece_speed[after])
+    return _timed(s, x, y, theta, kappa, np.minimum(speed, cap), dt=dt, start=start,
+                  v_min=v_min, accel=accel, limits=limits)
 
 
 def _fit_corner(k: int, turn: float, room: float, wanted: float, smallest: float,
-                transition: float) -> tuple[float, tuple[float, float, float, float]]:
+                ramp_length: Callable[[float, float], float]
+                ) -> tuple[float, tuple[float, float, float, float]]:
     """Tangent length and (length, arc, ramp, curvature) of the corner at waypoint k: the `wanted`
-    radius, shrunk until the corner with its clothoids fits in `room` m of each leg."""
+    radius, shrunk until the corner with its clothoids (ramp_length(radius, turn) m) fits in `room` m
+    of each leg."""
     if abs(turn) > math.pi - 1e-3:
         raise TrajectoryError(f"waypoint {k} turns back by {math.degrees(abs(turn)):.1f} deg: "
                               f"a trajectory with V > 0 cannot reverse there")
     radius = min(wanted, room / math.tan(0.5 * abs(turn)))
     for _ in range(50):
-        tangent, length, arc, ramp = _corner(radius, abs(turn), transition)
+        tangent, length, arc, ramp = _corner(radius, abs(turn), ramp_length(radius, abs(turn)))
         if tangent <= room or radius < smallest:
             break
         radius *= room / tangent
@@ -186,14 +206,14 @@ def _corner_curvature(sigma: np.ndarray, arc: np.ndarray | float, ramp: np.ndarr
     return peak * overlap / ramp
 
 
-def _corner(radius: float, turn: float, transition: float) -> tuple[float, float, float, float]:
-    """(tangent length, length, arc, ramp) of a corner turning by `turn` rad on `radius` with clothoids.
+def _corner(radius: float, turn: float, ramp: float) -> tuple[float, float, float, float]:
+    """(tangent length, length, arc, ramp) of a corner turning by `turn` rad on `radius` with clothoids
+    `ramp` m long (longer than the arc: the curvature peaks below 1 / radius, same rate, same turn).
 
     The corner is symmetric, so its chord lies along the bisector of the legs and it meets both at
     tangent = chord / (2 cos(turn / 2)) from the waypoint (radius tan(turn / 2) without clothoids).
     """
     arc = radius * turn
-    ramp = min(transition, arc)
     sigma = _grid_through(np.array([ramp, arc, arc + ramp]))
     theta = _integral(_corner_curvature(sigma, arc, ramp, 1.0 / radius), sigma)
     dx, dy = _displacements(theta, sigma)

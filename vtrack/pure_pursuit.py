@@ -2,15 +2,20 @@
 
 After Macenski et al. 2023, "Regulated Pure Pursuit for Robot Path Tracking": steer along the arc to a
 carrot a lookahead distance ahead on the path, the lookahead proportional to speed, the speed
-reduced on tight arcs and when approaching the end. It follows the path's geometry and speed profile,
-not its timing: when it slows in a curve it falls behind the clock and does not catch up, which the
-time-indexed tracking error shows. It assumes an ideal differential drive with the physical gauge.
+reduced on tight arcs and when approaching the end. It assumes an ideal differential drive with the
+physical gauge.
+
+Nav2's controller follows a path, not a timed trajectory; given one, a user keeps time as well: the
+speed is the trajectory's V_d at the clock's time (regulated as above) plus a bounded feedback on
+the along-track error against the clock's point, and the progress along the path never falls behind
+that point, so the carrot is always ahead of where the vehicle should be. The steering stays
+geometric.
 """
 
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 
 import numpy as np
 
@@ -36,16 +41,21 @@ class RegulatedPurePursuit:
     scaling over 0.6 m, for ~0.5 m/s robots) scaled to this 0.3 m/s, 0.25 m gauge crawler: lookahead
     1 s of travel within 0.2-0.6 m, regulation below a 0.3 m radius down to 0.05 m/s, approach scaling
     over the last 0.15 m (the trajectories already ramp down to v_min at their end).
+
+    Timekeeping: along_gain (1/s) on the along-track error, like Kanayama's K_x (2 /s, a 0.5 s time
+    constant), the feedback bounded to +-max_along_speed (m/s), a third of the cruise speed.
     """
 
     def __init__(self, vehicle: VehicleParams = DEFAULT_VEHICLE, lookahead_time: float = 1.0,
                  min_lookahead: float = 0.2, max_lookahead: float = 0.6, regulated_min_radius: float = 0.3, *,
                  regulated_min_speed: float = 0.05, approach_distance: float = 0.15,
-                 approach_min_speed: float = 0.03, end_tolerance: float = DEFAULT_END_TOLERANCE) -> None:
+                 approach_min_speed: float = 0.03, end_tolerance: float = DEFAULT_END_TOLERANCE,
+                 along_gain: float = 2.0, max_along_speed: float = 0.1) -> None:
         parameters = {"lookahead_time": lookahead_time, "min_lookahead": min_lookahead,
                       "max_lookahead": max_lookahead, "regulated_min_radius": regulated_min_radius,
                       "regulated_min_speed": regulated_min_speed, "approach_distance": approach_distance,
-                      "approach_min_speed": approach_min_speed, "end_tolerance": end_tolerance}
+                      "approach_min_speed": approach_min_speed, "end_tolerance": end_tolerance,
+                      "along_gain": along_gain, "max_along_speed": max_along_speed}
         for name, value in parameters.items():
             if not math.isfinite(value) or value <= 0.0:
                 raise VtrackError(f"pure pursuit parameter {name} must be finite and > 0, got {value!r}")
@@ -61,8 +71,11 @@ class RegulatedPurePursuit:
         self.approach_distance = approach_distance
         self.approach_min_speed = approach_min_speed
         self.end_tolerance = end_tolerance
+        self.along_gain = along_gain
+        self.max_along_speed = max_along_speed
         self._trajectory: Trajectory | None = None
-        self._path: tuple[list[float], list[float], list[float], list[float]] = ([], [], [], [])
+        self._path: tuple[list[float], list[float], list[float]] = ([], [], [])  # x, y, arc length
+        self._times: list[float] = []
         self._index = 0
 
     def reset(self) -> None:
@@ -71,16 +84,20 @@ class RegulatedPurePursuit:
 
     @property
     def progress(self) -> float:
-        """Arc length (m) of the path point closest to the vehicle at the last command."""
-        return self._path[3][self._index] if self._trajectory is not None else 0.0
+        """Arc length (m) of the path point the last command steered from: the one closest to the
+        vehicle, or the clock's point when the vehicle is behind it."""
+        return self._path[2][self._index] if self._trajectory is not None else 0.0
 
     def command(self, trajectory: Trajectory, t: float, pose: Pose2D, robot: VirtualRobot) -> ControlOutput:
         check_pose(t, pose)
         if trajectory is not self._trajectory:
             self._follow(trajectory)
-        vs, s = self._path[2], self._path[3]
+        s = self._path[2]
+        point = trajectory.sample_tuple(t)
+        # Progress never falls behind the clock's point (the sample at or before t).
+        self._index = max(self._index, bisect_right(self._times, point[0]) - 1)
         i = self._closest(pose)
-        speed = vs[i]
+        speed = point[4]
         lookahead = min(self.max_lookahead, max(self.min_lookahead, speed * self.lookahead_time))
         cx, cy = self._carrot(s[i] + lookahead)
         fx, fy = rotate_inverse(pose.theta, cx - pose.x, cy - pose.y)
@@ -92,10 +109,12 @@ class RegulatedPurePursuit:
         remaining = s[-1] - s[i]
         if remaining < self.approach_distance:
             v = max(min(v, self.approach_min_speed), v * remaining / self.approach_distance)
+        error = tracking_error(point, pose)
+        bound = self.max_along_speed
+        v = max(0.0, v + min(bound, max(-bound, self.along_gain * error.x)))
         omega = v * curvature
         right, left = belt_speeds(v, omega, self.vehicle.gauge)
         right, left, saturated = saturate_belts(right, left, self.vehicle.max_belt_speed)
-        error = tracking_error(trajectory.sample_tuple(t), pose)
         return ControlOutput(
             command=BeltCommand(left, right, saturated, v, omega),
             error=error,
@@ -109,7 +128,8 @@ class RegulatedPurePursuit:
         steps = np.hypot(np.diff(a["x"]), np.diff(a["y"]))
         s = np.concatenate(([0.0], np.cumsum(steps)))
         self._trajectory = trajectory
-        self._path = (a["x"].tolist(), a["y"].tolist(), a["v"].tolist(), s.tolist())
+        self._path = (a["x"].tolist(), a["y"].tolist(), s.tolist())
+        self._times = a["t"].tolist()
         self._index = 0
 
     def _closest(self, pose: Pose2D) -> int:
@@ -128,7 +148,7 @@ class RegulatedPurePursuit:
 
     def _carrot(self, arc: float) -> tuple[float, float]:
         """The path point at arc length `arc`, interpolated, or the end of the path."""
-        xs, ys, _, s = self._path
+        xs, ys, s = self._path
         j = bisect_left(s, arc)
         if j >= len(s):
             return xs[-1], ys[-1]

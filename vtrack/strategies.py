@@ -9,6 +9,9 @@
 - predicted: the paper's method, sphere projection and AR prediction (Section 4).
 - oracle: the simulator's true instantaneous parameters (`OracleParameters.set_truth`), the limit
   of the approach.
+
+Every source but naive's also tracks the lateral drift (`DriftFilter`), which its controller crabs
+against through the drift extension of paper Eq. 11 (`vtrack.virtual_trajectory.altered_heading`).
 """
 
 from __future__ import annotations
@@ -30,6 +33,14 @@ from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
 STRATEGY_NAMES = ("naive", "pure-pursuit", "fixed", "ekf-icr", "predicted", "oracle")
 
 
+DRIFT_TIME_CONSTANT_S = 0.5
+"""Low-pass time constant of the drift estimate (s): 50 cycles average the estimator's noise on v_oy."""
+DRIFT_BOUND = 0.1
+"""Largest lateral drift (m/s) a source reports: a third of the scenarios' cruise speed."""
+DRIFT_MIN_SPEED = 0.05
+"""Forward speed (m/s) below which the drift is not trusted (reported as 0 and forgotten)."""
+
+
 class ParameterSource(Protocol):
     """Where a strategy's virtual robot comes from, fed once per control cycle with the measured motion."""
 
@@ -37,50 +48,132 @@ class ParameterSource(Protocol):
         """The virtual robot to control with this cycle."""
         ...
 
+    def drift(self) -> float:
+        """Lateral drift v_drift (m/s) of the vehicle centre not explained by rotation about the virtual
+        centre, for the drift extension of paper Eq. 11; 0 for a source that does not track it."""
+        ...
+
     def reset(self) -> None:
         """Forget per-run state."""
         ...
 
 
-class FixedParameters:
-    """A constant virtual robot ("naive" with the gauge robot, "fixed" with a calibrated one)."""
+class DriftFilter:
+    """v_drift = v_oy + x_o' omega, low-pass filtered, bounded, and trusted only while moving forward.
 
-    def __init__(self, robot: VirtualRobot) -> None:
+    The extension of paper Eq. 11 (`altered_heading`) needs it: on a lateral slope the body slides
+    downhill at omega ~ 0, where the virtual centre runs off to infinity and x_o' omega cannot
+    describe the sideways motion; what rotation about the (bounded) x_o' does not explain is drift.
+    """
+
+    def __init__(self, time_constant: float = DRIFT_TIME_CONSTANT_S, bound: float = DRIFT_BOUND,
+                 min_speed: float = DRIFT_MIN_SPEED) -> None:
+        for name, value in (("time_constant", time_constant), ("bound", bound), ("min_speed", min_speed)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise VtrackError(f"drift filter {name} must be finite and > 0, got {value!r}")
+        self.time_constant = time_constant
+        self.bound = bound
+        self.min_speed = min_speed
+        self.reset()
+
+    @property
+    def value(self) -> float:
+        """The current drift estimate (m/s), within +-bound."""
+        return self._value
+
+    def update(self, motion: Motion, x_o: float) -> float:
+        """Feed one cycle's measured motion and the x_o' (m) controlled with; return the estimate."""
+        if motion.v_ox < self.min_speed:
+            self.reset()
+            return 0.0
+        raw = motion.v_oy + x_o * motion.omega
+        last = self._t
+        self._t = motion.t
+        if last is None or motion.t <= last:
+            return self._value
+        gain = -math.expm1(-(motion.t - last) / self.time_constant)
+        self._filtered += gain * (raw - self._filtered)
+        self._value = min(self.bound, max(-self.bound, self._filtered))
+        return self._value
+
+    def reset(self) -> None:
+        self._t: float | None = None
+        self._filtered = 0.0
+        self._value = 0.0
+
+
+def _track_drift(drift: DriftFilter | None, motion: Motion, robot: VirtualRobot, x_bound: float) -> None:
+    if drift is not None:
+        drift.update(motion, min(x_bound, max(-x_bound, robot.x)))
+
+
+class FixedParameters:
+    """A constant virtual robot ("naive" with the gauge robot and no drift, "fixed" with a calibrated one).
+
+    drift: a DriftFilter to track the lateral drift with (None: drift() is 0); x_bound clips the x_o'
+    it uses as the controller does.
+    """
+
+    def __init__(self, robot: VirtualRobot, drift: DriftFilter | None = None, *,
+                 x_bound: float = math.inf) -> None:
         if robot.tread <= 0.0:
             raise VtrackError(f"a fixed virtual robot needs a tread > 0 to steer, got {robot.tread!r} m")
         self.robot = robot
+        self._drift = drift
+        self._x_bound = x_bound
 
     def update(self, motion: Motion) -> VirtualRobot:
+        _track_drift(self._drift, motion, self.robot, self._x_bound)
         return self.robot
 
+    def drift(self) -> float:
+        return 0.0 if self._drift is None else self._drift.value
+
     def reset(self) -> None:
-        """Nothing to forget."""
+        if self._drift is not None:
+            self._drift.reset()
 
 
 class PredictedParameters:
     """The paper's prediction (Section 4); `predictor.sphere` is there for logging."""
 
-    def __init__(self, predictor: SphereArPredictor) -> None:
+    def __init__(self, predictor: SphereArPredictor, drift: DriftFilter | None = None) -> None:
         self.predictor = predictor
+        self._drift = drift
 
     def update(self, motion: Motion) -> VirtualRobot:
-        return self.predictor.update(motion)
+        robot = self.predictor.update(motion)
+        _track_drift(self._drift, motion, robot, self.predictor.config.x_bound)
+        return robot
+
+    def drift(self) -> float:
+        return 0.0 if self._drift is None else self._drift.value
 
     def reset(self) -> None:
         self.predictor.reset()
+        if self._drift is not None:
+            self._drift.reset()
 
 
 class IcrEkfParameters:
     """The track-ICR EKF of Pentzer et al. (2014)."""
 
-    def __init__(self, ekf: IcrEkf) -> None:
+    def __init__(self, ekf: IcrEkf, drift: DriftFilter | None = None) -> None:
         self.ekf = ekf
+        self._drift = drift
 
     def update(self, motion: Motion) -> VirtualRobot:
-        return self.ekf.update(motion)
+        robot = self.ekf.update(motion)
+        _track_drift(self._drift, motion, robot, math.inf)
+        return robot
+
+    def drift(self) -> float:
+        return 0.0 if self._drift is None else self._drift.value
 
     def reset(self) -> None:
         self.ekf.reset()
+        if self._drift is not None:
+            self._drift.reset()
 
 
 class OracleParameters:
@@ -89,10 +182,14 @@ class OracleParameters:
     Eq. 6 applied to the true motion runs off to infinity as w -> 0, so the truth is clipped to
     the same bounds the estimating sources use (|x|, |y| <= the bounds, T' within tread_bounds):
     the controller needs T' > 0. Until the first truth arrives it returns `initial`.
+
+    Drift: with `set_true_motion` (the simulator's true body motion, each cycle) drift() is the true
+    v_oy + x_o' omega with the clipped true x_o', bounded like a DriftFilter's; until then the optional
+    DriftFilter estimates it from the measured motion with the true x_o'.
     """
 
     def __init__(self, initial: VirtualRobot | None = None, *, x_bound: float = 0.5, y_bound: float = 0.5,
-                 tread_bounds: tuple[float, float] = (0.15, 1.5)) -> None:
+                 tread_bounds: tuple[float, float] = (0.15, 1.5), drift: DriftFilter | None = None) -> None:
         low, high = tread_bounds
         if not (x_bound > 0.0 and y_bound > 0.0 and 0.0 < low < high):
             raise VtrackError(f"oracle bounds must be > 0 with 0 < min tread < max tread, got "
@@ -100,6 +197,8 @@ class OracleParameters:
         self._initial = initial or VirtualRobot(0.0, 0.0, DEFAULT_VEHICLE.gauge)
         self._bounds = (x_bound, y_bound, low, high)
         self._truth = self._initial
+        self._drift = drift
+        self._true_drift: float | None = None
 
     @property
     def truth(self) -> VirtualRobot:
@@ -111,11 +210,26 @@ class OracleParameters:
         self._truth = VirtualRobot(min(x_bound, max(-x_bound, robot.x)), min(y_bound, max(-y_bound, robot.y)),
                                    min(high, max(low, robot.tread)))
 
+    def set_true_motion(self, motion: Motion) -> None:
+        """The simulator's true body motion this cycle: drift() becomes the true drift."""
+        bound = DRIFT_BOUND if self._drift is None else self._drift.bound
+        raw = motion.v_oy + self._truth.x * motion.omega
+        self._true_drift = min(bound, max(-bound, raw)) if motion.v_ox >= DRIFT_MIN_SPEED else 0.0
+
     def update(self, motion: Motion) -> VirtualRobot:
+        _track_drift(self._drift, motion, self._truth, math.inf)
         return self._truth
+
+    def drift(self) -> float:
+        if self._true_drift is not None:
+            return self._true_drift
+        return 0.0 if self._drift is None else self._drift.value
 
     def reset(self) -> None:
         self._truth = self._initial
+        self._true_drift = None
+        if self._drift is not None:
+            self._drift.reset()
 
 
 @dataclass
@@ -132,33 +246,42 @@ class Strategy:
 
 
 def make_strategy(name: str, vehicle: VehicleParams, *, fixed_robot: VirtualRobot | None = None,
-                  predictor: PredictorConfig | None = None, gains: KanayamaGains | None = None) -> Strategy:
+                  predictor: PredictorConfig | None = None, gains: KanayamaGains | None = None,
+                  drift: bool = True) -> Strategy:
     """The benchmark's controller `name` (one of STRATEGY_NAMES) for `vehicle`.
 
     fixed_robot is required by "fixed" and ignored by the others; predictor configures "predicted";
-    gains the Kanayama law of every strategy except "pure-pursuit".
+    gains the Kanayama law of every strategy except "pure-pursuit". With drift (default) the
+    virtual-robot strategies (fixed, ekf-icr, predicted, oracle) crab against their source's lateral
+    drift (the extension of paper Eq. 11); naive stays the ideal differential drive, pure pursuit
+    geometric.
     """
     if name not in STRATEGY_NAMES:
         raise VtrackError(f"unknown strategy {name!r}; valid: {', '.join(STRATEGY_NAMES)}")
     gauge_robot = VirtualRobot(0.0, 0.0, vehicle.gauge)
     bounds = parameter_bounds(vehicle)
-    controller: Controller = VirtualRobotController(gains or DEFAULT_GAINS, vehicle)
+    tracker = DriftFilter() if drift and name not in ("naive", "pure-pursuit") else None
     source: ParameterSource
     if name in ("naive", "pure-pursuit"):
         source = FixedParameters(gauge_robot)
-        if name == "pure-pursuit":
-            controller = RegulatedPurePursuit(vehicle)
     elif name == "fixed":
         if fixed_robot is None:
             raise VtrackError("strategy 'fixed' needs fixed_robot: identify it from a calibration run "
                               "with vtrack.strategies.identify_fixed_robot")
-        source = FixedParameters(fixed_robot)
+        source = FixedParameters(fixed_robot, tracker, x_bound=bounds["x_bound"])
     elif name == "ekf-icr":
-        source = IcrEkfParameters(IcrEkf(gauge_robot, IcrEkfConfig(**bounds)))
+        source = IcrEkfParameters(IcrEkf(gauge_robot, IcrEkfConfig(**bounds)), tracker)
     elif name == "predicted":
-        source = PredictedParameters(SphereArPredictor(predictor or PredictorConfig(**bounds), gauge_robot))
+        source = PredictedParameters(SphereArPredictor(predictor or PredictorConfig(**bounds), gauge_robot),
+                                     tracker)
     else:
-        source = OracleParameters(gauge_robot, **bounds)
+        source = OracleParameters(gauge_robot, **bounds, drift=tracker)
+    controller: Controller
+    if name == "pure-pursuit":
+        controller = RegulatedPurePursuit(vehicle)
+    else:
+        controller = VirtualRobotController(gains or DEFAULT_GAINS, vehicle,
+                                            drift=None if tracker is None else source.drift)
     return Strategy(name, source, controller)
 
 

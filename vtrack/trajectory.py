@@ -24,6 +24,12 @@ DEFAULT_CONSISTENCY_TOL = 0.05
 """Allowed drift (m for x, y; rad for theta) between the samples and their integrated speeds."""
 DEFAULT_MAX_SAMPLES = 100_000
 STANDARD_GRAVITY = 9.80665
+TREAD_MARGIN = 1.4
+"""Virtual tread T'_max / gauge that the yaw-acceleration limit allows for (turning on firm ground
+expands the tread 1.1-1.3 times; sand and grass more)."""
+YAW_ACCEL_SHARE = 0.25
+"""Share of the belts' acceleration a trajectory may spend on yaw acceleration: the rest is left for
+the feedback, the drives' lag (30-50 ms) and wider treads on soft ground (measured: docs/benchmark.md)."""
 _UNITS = {"t": "s", "x": "m", "y": "m", "theta": "rad", "v": "m/s", "omega": "rad/s"}
 
 
@@ -44,7 +50,10 @@ class TrajectoryLimits:
     """What a trajectory may ask of the vehicle; refusals name the limit.
 
     consistency_tol bounds the drift between the samples and the integral of their speeds
-    (Eqs. 8-10, trapezoid rule), in metres for x, y and radians for theta.
+    (Eqs. 8-10, trapezoid rule), in metres for x, y and radians for theta. max_yaw_accel (rad/s^2,
+    None: unbounded) is a bound for trajectory generators (paths.through_waypoints sizes its clothoids
+    by it); samples are not checked against it, since differentiating uploaded samples amplifies
+    their rounding.
     """
 
     max_speed: float
@@ -52,9 +61,13 @@ class TrajectoryLimits:
     max_lateral_accel: float
     max_samples: int = DEFAULT_MAX_SAMPLES
     consistency_tol: float = DEFAULT_CONSISTENCY_TOL
+    max_yaw_accel: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("max_speed", "max_yaw_rate", "max_lateral_accel", "consistency_tol"):
+        names = ["max_speed", "max_yaw_rate", "max_lateral_accel", "consistency_tol"]
+        if self.max_yaw_accel is not None:
+            names.append("max_yaw_accel")
+        for name in names:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise TrajectoryError(f"trajectory limit {name} must be finite and > 0, got {value!r}")
@@ -69,12 +82,16 @@ class TrajectoryLimits:
         max_speed is the belt speed limit, max_yaw_rate = 2 v_max / gauge (turning on the spot with
         both belts at the limit). The default lateral acceleration 0.25 g keeps the centripetal force
         well inside the lateral friction of loose soil (mu ~ 0.4-0.6), so the body does not slide out.
+        max_yaw_accel: the belts differ by T' d(omega)/dt (paper Eq. 18), so with a virtual tread up
+        to TREAD_MARGIN gauges they can follow YAW_ACCEL_SHARE x max_belt_accel / (T'_max / 2)
+        (2.9 rad/s^2 for the default crawler).
         """
         lateral = 0.25 * STANDARD_GRAVITY if max_lateral_accel is None else max_lateral_accel
         return cls(
             max_speed=vehicle.max_belt_speed,
             max_yaw_rate=2.0 * vehicle.max_belt_speed / vehicle.gauge,
             max_lateral_accel=lateral,
+            max_yaw_accel=YAW_ACCEL_SHARE * vehicle.max_belt_accel / (0.5 * TREAD_MARGIN * vehicle.gauge),
         )
 
 
