@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -93,7 +94,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError as exc:
             service.close()
             return _fail(f"cannot create the log directory {args.log_dir!r}: {exc.strerror}", EXIT_USAGE)
-        return service.run()
+        code = service.run()
+        if service.recording_failed:
+            # rerun 0.41 can deadlock in its exit handlers once its file sink has failed: everything is
+            # closed and flushed already, so leave without them.
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        return code
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -62,7 +62,7 @@ from vtrack.estimation import Estimate, EstimatorConfig, StateEstimator
 from vtrack.geometry import Pose2D, rotate
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
 from vtrack.payload import parse_trajectory_payload
-from vtrack.strategies import Strategy, make_strategy
+from vtrack.strategies import PredictedParameters, Strategy, make_strategy
 from vtrack.trajectory import STANDARD_GRAVITY, Trajectory, TrajectoryLimits
 
 log = logging.getLogger(__name__)
@@ -316,10 +316,11 @@ class ControlLoop:
         """This cycle's MotorCommand (counter, CRC) and, at its rate, the BridgeHeartbeat."""
         left, right, mode = self._cmd
         frames = [encode_frame(MotorCommand(left, right, mode), self._sequencer.next(MotorCommand), now)]
-        if self._next_heartbeat is None or now >= self._next_heartbeat - 1e-9:
+        due = self._next_heartbeat
+        if due is None or now >= due - 1e-9:
             period = 1.0 / self.config.heartbeat_hz
-            self._next_heartbeat = now + period if self._next_heartbeat is None else max(
-                self._next_heartbeat + period, now)
+            due = (now if due is None else due) + period  # on its own grid, without drift
+            self._next_heartbeat = due if due > now else now + period  # (after a stall: no burst)
             heartbeat = BridgeHeartbeat(self.state, PROTOCOL_VERSION)
             frames.append(encode_frame(heartbeat, self._sequencer.next(BridgeHeartbeat), now))
         self.latency_s = None if self._newest_rx is None else max(0.0, now - self._newest_rx)
@@ -344,9 +345,12 @@ class ControlLoop:
         )
 
     def _sphere(self) -> tuple[float, float] | None:
-        predictor = getattr(self.strategy.source, "predictor", None)
-        sphere = getattr(predictor, "sphere", None)
-        return None if sphere is None else (float(sphere[0]), float(sphere[1]))
+        """(beta, gamma) of the sphere-AR predictor (paper Eqs. 19-20), for the strategy that has one."""
+        source = self.strategy.source
+        if not isinstance(source, PredictedParameters):
+            return None
+        beta, gamma = source.predictor.sphere
+        return (float(beta), float(gamma))
 
     # -- requests (uploads and commands) --------------------------------------------------------
 
@@ -356,21 +360,20 @@ class ControlLoop:
         Safe to call from another thread (the service's zenoh worker), so a large upload never stalls
         the loop. A "vehicle"-frame trajectory is kept relative and placed at the pose of acceptance.
         """
+        parsed: Any = None
         if isinstance(payload, dict):
-            raw = json.dumps(payload, sort_keys=True).encode()
+            raw = json.dumps(payload, sort_keys=True).encode()  # for the trajectory id only
+            parsed = payload
         else:
             raw = payload.encode() if isinstance(payload, str) else bytes(payload)
+            if len(raw) <= self.config.trajectory.max_bytes:
+                try:
+                    parsed = json.loads(raw)
+                except ValueError:
+                    parsed = None  # the library refuses it, naming the line and column
         digest = hashlib.sha1(raw).hexdigest()[:8]
-        data: bytes | dict[str, Any] = raw
-        vehicle_frame = False
-        if len(raw) <= self.config.trajectory.max_bytes:
-            try:
-                parsed = json.loads(raw)
-            except ValueError:
-                parsed = None  # the library names the line and column
-            if isinstance(parsed, dict):
-                data = parsed
-                vehicle_frame = parsed.get("frame") == "vehicle"
+        data: bytes | dict[str, Any] = parsed if isinstance(parsed, dict) else raw
+        vehicle_frame = isinstance(parsed, dict) and parsed.get("frame") == "vehicle"
         try:
             trajectory = parse_trajectory_payload(
                 data, limits=self.limits, x_o_bound=self.config.trajectory.x_o_bound,

@@ -197,6 +197,11 @@ class Service:
             for path in paths:
                 self.recorder.desired_path(path)
 
+    @property
+    def recording_failed(self) -> bool:
+        """The rerun recording stopped on a write error (disk full) during the run."""
+        return self.recorder is not None and self.recorder.failed is not None
+
     def close(self) -> None:
         """Close zenoh (the liveliness token goes), the recording, the CAN log and the bus."""
         self.api.close()

@@ -116,7 +116,7 @@ def test_disk_filling_mid_run_stops_recording_and_the_caller_goes_on(tmp_path: P
     """A file-size limit (RLIMIT_FSIZE) makes the file sink fail mid-run as a full disk does."""
     script = textwrap.dedent(
         f"""
-        import resource, signal, sys
+        import os, resource, signal, sys
         sys.path.insert(0, {str(ROOT)!r})
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -129,7 +129,8 @@ def test_disk_filling_mid_run_stops_recording_and_the_caller_goes_on(tmp_path: P
             recorder.record(_record(0.01 * k))
             cycles += 1
         recorder.close()
-        print("cycles", cycles, "failed", recorder.failed is not None)
+        print("cycles", cycles, "failed", recorder.failed is not None, flush=True)
+        os._exit(0)  # as vtrack-bridge does after a failed recording: rerun's exit handlers may hang then
         """
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)

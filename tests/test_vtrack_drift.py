@@ -29,7 +29,7 @@ GAUGE_ROBOT = VirtualRobot(0.0, 0.0, DEFAULT_VEHICLE.gauge)
 
 
 @given(x_o=st.floats(-0.15, 0.15), omega=st.floats(-2.0, 2.0), drift=st.floats(-0.1, 0.1),
-       v=st.floats(0.25, 1.0))
+       v=st.floats(0.45, 1.0))  # |x_o omega - drift| <= 0.4 m/s < V: feasible
 def test_the_altered_heading_turns_the_centres_velocity_onto_the_path(x_o, omega, drift, v):
     alpha = altered_heading(x_o, omega, v, drift)
     # Body velocity of the centre: forward V cos(alpha), sideways -x_o' omega (rotation) + drift.

@@ -21,7 +21,9 @@ the centre really is far out (y_o' = -slip/w), but that describes a straight mot
 parameters hardly act, and the controller would carry it into the next turn, where Eq. 14's
 V_o'd = V cos(alpha) - w_o'd y_o' turns a centre 0.5 m out into reversed belts. In lockstep with
 the simulator (square scenario, packed dirt, 0.2 m corners at 0.4 m/s) feeding those samples gave
-5.5 cm RMS (22 cm max) against 1.7 cm for the oracle; holding them tracks the oracle.
+5.5 cm RMS (22 cm max) against 1.7 cm for the oracle with the first corners (0.1 m clothoids), and
+0.98 cm (3.4 cm max) against 0.63 cm holding them (oracle 0.60 cm) with the current yaw-acceleration
+limited ones (seeds 0-4); holding them tracks the oracle.
 """
 
 from __future__ import annotations
