@@ -32,7 +32,7 @@ from sim.simulator import SimConfig, Simulator
 from vtrack.errors import VtrackError
 from vtrack.kinematics import UnobservableError, VirtualRobot, virtual_robot
 from vtrack.metrics import RunMetrics, desired_at, run_metrics
-from vtrack.strategies import make_strategy
+from vtrack.strategies import OracleParameters, make_strategy
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ class Lockstep:
         robot = fixed_robot or VirtualRobot(*self.config.fixed_robot)
         strategy = make_strategy(name, self.config.vehicle, fixed_robot=robot)
         self.loop = ControlLoop(self.config, strategy=strategy)
-        self._oracle = getattr(strategy.source, "set_truth", None)
+        self._oracle = strategy.source if isinstance(strategy.source, OracleParameters) else None
         self.recorder = recorder
         self.period = self.config.period_s
         self.t = 0.0
@@ -175,14 +175,14 @@ class Lockstep:
         except UnobservableError:
             return  # not turning: the oracle keeps its last truth
         assert self._oracle is not None
-        self._oracle(robot)  # the oracle clips it to the bounds the estimating sources use
+        self._oracle.set_truth(robot)  # the oracle clips it to the bounds the estimating sources use
 
     def _collect(self) -> None:
         events, paths = self.loop.drain_events()
         for event in events:
             self._events.append(event)
-            if event.kind in ("state", "fault"):
-                self._states.append((event.t, self.loop.state.name))
+            if event.state is not None:
+                self._states.append((event.t, event.state))
         if self.recorder is not None:
             for event in events:
                 self.recorder.event(event)

@@ -308,7 +308,7 @@ class ControlLoop:
         prefix = "FAULT: " if state is BridgeState.FAULT else ""
         text = f"{prefix}{self._previous_state.name} -> {state.name}: {reason}"
         (log.error if level == "ERROR" else log.info)("%s", text)
-        self._events.append(Event(now, level, text, kind))
+        self._events.append(Event(now, level, text, kind, state.name))
 
     # -- write -----------------------------------------------------------------------------------
 

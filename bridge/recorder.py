@@ -126,7 +126,9 @@ class Recorder:
         max_queue: int = 100_000,
         viewer_url: str | None = None,
     ) -> None:
-        """`viewer_url` (e.g. rerun+http://127.0.0.1:9876/proxy) also streams the run to a live viewer."""
+        """`viewer_url` (e.g. rerun+http://127.0.0.1:9876/proxy) also streams the run to a live viewer,
+        which must be listening: rerun's flush then waits for it, and a viewer that never answers stops
+        the recording as a full disk does."""
         self.path = Path(path)
         self._batch_s = batch_s
         self._max_queue = max_queue

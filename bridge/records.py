@@ -45,7 +45,8 @@ class Event:
     t: float
     level: str  # "INFO", "WARN" or "ERROR" (rerun TextLog levels)
     text: str  # a fault's text starts with "FAULT"
-    kind: str  # "state", "fault", "upload", "refused", "command", "bus"
+    kind: str  # "state", "fault", "upload", "refused", "command"
+    state: str | None = None  # the state entered, for "state" and "fault" events
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,7 +19,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import can
 import zenoh
 
 from bridge.can_io import CanIO, CanLog
@@ -50,20 +49,18 @@ class Service:
         zenoh_config: Callable[[], zenoh.Config] = default_config,
         log_dir: str | Path | None = None,
         can_log: str | Path | None = None,
-        bus_factory: Callable[[], can.BusABC] | None = None,
-        notifier: Notifier | None = None,
     ) -> None:
         self.config = config
         self._t0 = time.monotonic()
         self.clock: Callable[[], float] = lambda: time.monotonic() - self._t0
         self.loop = ControlLoop(config)
         self._can_log = CanLog(can_log) if can_log else None
-        self.can = CanIO(config.can, clock=self.clock, bus_factory=bus_factory, can_log=self._can_log)
+        self.can = CanIO(config.can, clock=self.clock, can_log=self._can_log)
         self.api = ZenohApi(config.vehicle_id, self._handle, config_factory=zenoh_config,
                             retry_s=config.zenoh.retry_s)
         self._log_dir = Path(log_dir) if log_dir else (Path(config.log.dir) if config.log.dir else None)
         self.recorder: Recorder | None = None
-        self.notifier = notifier or Notifier()
+        self.notifier = Notifier()  # $NOTIFY_SOCKET, when systemd runs the service
         self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[dict[str, Any]]]] = (
             queue.SimpleQueue())
         self._stop = threading.Event()

@@ -184,11 +184,15 @@ class Bench:
             self.session.close()
             self.session = None
 
+    def log_tail(self, name: str = "bridge", lines: int = 20) -> str:
+        """The end of a process's output (for failure messages)."""
+        path = self.workdir / f"{name}.log"
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+
     def _check_alive(self) -> None:
         for name, proc in (("sim", self.sim), ("bridge", self.bridge)):
             if proc is not None and proc.poll() is not None:
-                tail = (self.workdir / f"{name}.log").read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"vtrack-{name} exited with {proc.returncode}:\n{tail}")
+                raise RuntimeError(f"vtrack-{name} exited with {proc.returncode}:\n{self.log_tail(name)}")
 
     def next_telemetry(self, timeout: float = 1.0) -> dict[str, Any] | None:
         try:

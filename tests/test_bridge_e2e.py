@@ -24,6 +24,17 @@ from vtrack.payload import trajectory_to_payload
 
 pytestmark = pytest.mark.slow
 
+# Two processes paced by the wall clock on 2 shared cores: a scheduling stall of the simulator longer
+# than the 50 ms belt/gyro timeouts is a real silence to the bridge (and a FAULT, as it should be).
+# These runs judge tracking over the bus, so they allow 100 ms; the lockstep tests check the defaults.
+TOLERANT = "[sensors]\nbelts_timeout_s = 0.1\ngyro_timeout_s = 0.1\n"
+
+
+def tolerant_config(tmp_path: Path) -> list[str]:
+    path = tmp_path / "bridge.toml"
+    path.write_text(TOLERANT)
+    return ["--config", str(path)]
+
 
 class ServiceManager:
     """systemd's side of sd_notify: a bound AF_UNIX datagram socket read continuously by a thread."""
@@ -78,13 +89,20 @@ def test_figure_eight_over_zenoh_to_finished_then_sigterm_brakes_and_exits_0(
 ) -> None:
     trajectory = figure_eight(1.5, 0.3)
     env = {"NOTIFY_SOCKET": manager.address, "WATCHDOG_USEC": "400000"}
-    with Bench(tmp_path, bridge_args=["--log-dir", str(tmp_path)], bridge_env=env) as bench:
+    with Bench(tmp_path, bridge_args=["--log-dir", str(tmp_path), *tolerant_config(tmp_path)],
+               bridge_env=env) as bench:
         bench.start()
         bench.wait_ready()
-        assert bench.upload(trajectory_to_payload(trajectory))["accepted"]
+        first = bench.upload(trajectory_to_payload(trajectory))
+        assert first["accepted"]
         accepted = _status_until(bench, "TRACKING")
+        bad = trajectory_to_payload(trajectory)
+        bad["samples"]["v"][10] = -0.1
+        refused = bench.upload(bad)
+        assert refused["accepted"] is False and "must be > 0" in refused["error"]
+        assert bench.wait_telemetry(lambda s: True, 5.0)["trajectory_id"] == first["id"], "undisturbed"
         end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 20.0)
-        assert end["state"] == "FINISHED", end["reason"]
+        assert end["state"] == "FINISHED", bench.log_tail()
         errors = truth_errors(bench.truth(), trajectory, accepted["wall"])
         rms = float(np.sqrt(np.mean(errors**2)))
         print(f"\ne2e figure-eight on concrete over udp_multicast: RMS {1e3 * rms:.1f} mm, "
@@ -155,7 +173,7 @@ def test_zenoh_unreachable_mid_run_control_goes_on(tmp_path: Path) -> None:
     trajectory = figure_eight(1.2, 0.3)
     hub = router()
     try:
-        with Bench(tmp_path, zenoh_bridge=client) as bench:
+        with Bench(tmp_path, zenoh_bridge=client, bridge_args=tolerant_config(tmp_path)) as bench:
             bench.zenoh_port = router_port
             bench.start_sim()
             bench.start_bridge()
@@ -182,7 +200,7 @@ def test_zenoh_unreachable_mid_run_control_goes_on(tmp_path: Path) -> None:
                     reason="no SocketCAN vcan0 interface on this machine (the kernel has no vcan module)")
 def test_figure_eight_on_socketcan_vcan0(tmp_path: Path) -> None:
     trajectory = figure_eight(1.5, 0.3)
-    with Bench(tmp_path) as bench:
+    with Bench(tmp_path, bridge_args=tolerant_config(tmp_path)) as bench:
         bench.env.update(CAN_INTERFACE="socketcan", CAN_CHANNEL="vcan0", CAN_CONFIG="{}")
         bench.start()
         bench.wait_ready()

@@ -1,9 +1,10 @@
 """Benchmark: vtrack-bridge's 100 Hz loop against vtrack-sim on a udp_multicast bus, as two processes.
 
 Prints the loop's period jitter (p99, max), the newest-frame-to-command latency, overruns and the
-service's resident memory, next to a baseline measured in the same run: a bare sleep-until-deadline
-loop in this process (what the machine's timer and scheduler give at best). The bridge tracks a
-circle the whole time, so every cycle does the full work (estimation, prediction, control, recording).
+service's resident memory, next to a baseline measured at the same time: a bare sleep-until-deadline
+loop in a third process (what the machine's timer and scheduler give at best, under the same load).
+The bridge tracks a circle the whole time, so every cycle does the full work (estimation, prediction,
+control, telemetry, recording).
 
     .venv/bin/python tools/bench_loop.py                 # 60 s, the issue's figure
     .venv/bin/python tools/bench_loop.py --duration 10   # shorter
@@ -12,29 +13,38 @@ circle the whole time, so every cycle does the full work (estimation, prediction
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
 
 from bridge.testbench import Bench
 from vtrack.paths import circle
 from vtrack.payload import trajectory_to_payload
 
+BASELINE = """
+import json, sys, time
+import numpy as np
+duration, period = float(sys.argv[1]), float(sys.argv[2])
+t0 = time.monotonic()
+wakes = []
+for k in range(int(duration / period)):
+    deadline = t0 + k * period
+    while (now := time.monotonic()) < deadline:
+        time.sleep(deadline - now)
+    wakes.append(now)
+jitter = np.abs(np.diff(wakes) - period) * 1e3
+print(json.dumps([float(np.percentile(jitter, 99)), float(jitter.max())]))
+"""
 
-def baseline_jitter(duration: float, period: float) -> tuple[float, float]:
-    """p99 and max |period - nominal| (ms) of a loop that only sleeps to absolute deadlines."""
-    t0 = time.monotonic()
-    wakes = []
-    for k in range(int(duration / period)):
-        deadline = t0 + k * period
-        while (now := time.monotonic()) < deadline:
-            time.sleep(deadline - now)
-        wakes.append(now)
-    jitter = np.abs(np.diff(wakes) - period) * 1e3
-    return float(np.percentile(jitter, 99)), float(jitter.max())
+
+def start_baseline(duration: float, period: float) -> subprocess.Popen[str]:
+    """A loop that only sleeps to absolute deadlines, in its own process; prints [p99, max] jitter (ms)."""
+    return subprocess.Popen([sys.executable, "-c", BASELINE, str(duration), str(period)],
+                            stdout=subprocess.PIPE, text=True)
 
 
 def rss_mb(pid: int) -> float:
@@ -50,13 +60,9 @@ def main() -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of tracking (default 60)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate (default 100 Hz)")
-    parser.add_argument("--baseline", type=float, default=10.0, help="seconds of the bare baseline loop")
     parser.add_argument("--no-recording", action="store_true", help="run the bridge without --log-dir")
     args = parser.parse_args()
     period = 1.0 / args.rate
-
-    print(f"baseline: bare sleep-until-deadline loop, {args.rate:g} Hz, {args.baseline:g} s ...", flush=True)
-    base_p99, base_max = baseline_jitter(args.baseline, period)
 
     laps = args.duration * 0.3 / (2 * math.pi) + 0.5
     payload = trajectory_to_payload(circle(1.0, 0.3, laps=laps)) | {"frame": "vehicle"}
@@ -72,13 +78,15 @@ def main() -> int:
             if not reply.get("accepted"):
                 return 1
             what = "without recording" if args.no_recording else "recording"
-            print(f"tracking for {args.duration:g} s, {what} ...", flush=True)
+            print(f"tracking for {args.duration:g} s, {what}, the bare baseline loop beside ...", flush=True)
+            baseline = start_baseline(args.duration, period)
             end = time.monotonic() + args.duration
             peak_rss = 0.0
             while time.monotonic() < end:
                 peak_rss = max(peak_rss, rss_mb(bench.bridge.pid))
                 bench.next_telemetry(timeout=1.0)
             latest = bench.latest
+            base_p99, base_max = json.loads(baseline.communicate(timeout=30)[0])
     loop = latest.get("loop", {})
     window = min(args.duration, 6000 * period)
 
