@@ -63,17 +63,13 @@ from vtrack.geometry import Pose2D, rotate
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
 from vtrack.payload import parse_trajectory_payload
 from vtrack.strategies import PredictedParameters, Strategy, make_strategy
-from vtrack.trajectory import STANDARD_GRAVITY, Trajectory, TrajectoryLimits
+from vtrack.trajectory import Trajectory, TrajectoryLimits
 
 log = logging.getLogger(__name__)
 
 COMMANDS = ("stop", "estop", "reset")
 _OWN_MESSAGES = (MotorCommand, BridgeHeartbeat)  # our own frames, seen again on some buses
 _CRAWLER_FAULT_STATES = (CrawlerState.FAULT, CrawlerState.ESTOP)
-
-
-class ImplausibleError(VtrackError):
-    """A sensor value outside the physical envelope of the crawler (dropped and counted)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,9 +107,9 @@ class ControlLoop:
             gyro_timeout=s.gyro_timeout_s,
             ground_velocity_timeout=s.ground_velocity_timeout_s,
             pose_timeout=s.pose_timeout_s,
+            max_accel=s.max_accel_mps2,
         ))
         self._pose_latency = s.pose_latency_s
-        self._max_accel = s.max_accel_mps2
         self.limits = replace(TrajectoryLimits.from_vehicle(vehicle),
                               max_samples=config.trajectory.max_samples)
         self._sequencer = Sequencer()
@@ -186,9 +182,6 @@ class ControlLoop:
             if handler is not None:
                 try:
                     handler(t, message)
-                except ImplausibleError:
-                    frames_seen["implausible"] += 1
-                    continue
                 except VtrackError:
                     frames_seen["rejected"] += 1
                     continue
@@ -204,9 +197,6 @@ class ControlLoop:
         self.estimator.gyro(t, m.rate_x, m.rate_y, m.rate_z)
 
     def _on_accel(self, t: float, m: ImuAccel) -> None:
-        bound = self._max_accel
-        if abs(m.accel_x) > bound or abs(m.accel_y) > bound or abs(m.accel_z - STANDARD_GRAVITY) > bound:
-            raise ImplausibleError(f"accelerometer sample ({m.accel_x}, {m.accel_y}, {m.accel_z}) m/s^2")
         self.estimator.accel(t, m.accel_x, m.accel_y, m.accel_z)
 
     def _on_ground_velocity(self, t: float, m: OdomVelocity) -> None:

@@ -1,4 +1,4 @@
-"""The run's rerun recording (/work/briefs/recording_schema.md), written from a background thread.
+"""The run's rerun recording (docs/recording.md), written from a background thread.
 
 The loop only appends to a queue (well under a microsecond's worth of work, never blocking); the thread
 turns batches of cycle records into columns (`send_columns`), logs events and desired paths, and

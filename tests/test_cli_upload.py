@@ -145,6 +145,19 @@ def test_the_follower_reports_runs_that_did_not_finish(message: dict[str, Any], 
     assert outcome is not None and (outcome.state, outcome.reason, outcome.samples) == (state, reason, 1)
 
 
+def test_the_follower_ignores_a_message_older_than_its_run_that_arrives_late() -> None:
+    """Telemetry and status come through separate subscribers and may be delivered out of order:
+    an IDLE sample sent before the acceptance (older vehicle time) must not end the run."""
+    follower = RunFollower("0002-b", duration=10.0)
+    assert follower.feed("status", {"t": 5.00, "state": "TRACKING", "trajectory_id": "0002-b"}) is None
+    late = {"t": 4.99, "state": "IDLE", "trajectory_id": None, "reason": "started"}
+    assert follower.feed("telemetry", late) is None
+    assert follower.feed("telemetry", {**telemetry("0002-b", error=(0.01, 0.0)), "t": 5.05}) is None
+    newer_reset = {"t": 6.0, "state": "IDLE", "trajectory_id": None, "reason": "reset command"}
+    outcome = follower.feed("status", newer_reset)
+    assert outcome is not None and outcome.state == "REPLACED"
+
+
 @given(st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=1, max_size=50))
 def test_the_follower_rms_is_that_of_the_telemetry_errors(errors: list[tuple[float, float]]) -> None:
     follower = RunFollower("x", duration=1.0)

@@ -177,6 +177,19 @@ def test_injected_outliers_are_rejected_and_counted(truth: Truth) -> None:
     assert not after.status.diverged
 
 
+def test_an_implausible_accelerometer_sample_is_dropped_not_integrated(truth: Truth) -> None:
+    """The accelerometer is a process input (not gateable like a measurement) and ImuAccel has no CRC:
+    a corrupt sample beyond the plausibility envelope must not reach the velocities."""
+    estimator = _converged_estimator(truth)
+    before = estimator.estimate(3.0)
+    estimator.accel(3.001, 300.0, -250.0, GRAVITY)  # a bit-flipped frame
+    estimator.accel(3.002, 0.0, 0.0, GRAVITY + 40.0)
+    after = estimator.estimate(3.01)
+    assert after.status.rejected["accel"] == 2
+    assert abs(after.v_ox - before.v_ox) < 0.02 and abs(after.v_oy - before.v_oy) < 0.02
+    assert not after.status.diverged
+
+
 @pytest.mark.parametrize(("sensor", "timeout"),
                          [("belts", 0.05), ("gyro", 0.05), ("ground_velocity", 0.1), ("pose", 0.25)])
 def test_a_silenced_sensor_is_reported_stale_after_its_timeout(truth: Truth, sensor: str, timeout: float

@@ -57,6 +57,7 @@ from scipy.stats import chi2
 
 from vtrack.errors import NonFiniteError, VtrackError
 from vtrack.geometry import Pose2D, wrap_angle
+from vtrack.trajectory import STANDARD_GRAVITY
 from vtrack.vehicle import DEFAULT_VEHICLE
 
 SENSORS = ("belts", "gyro", "accel", "ground_velocity", "pose")
@@ -123,6 +124,10 @@ class EstimatorConfig:
     pose_timeout: float = 0.25
     required: tuple[str, ...] = ("belts", "gyro", "ground_velocity", "pose")
     use_accel: bool = True
+    # Plausibility envelope of the accelerometer (m/s^2). It drives the prediction as an input, so
+    # it cannot be Mahalanobis-gated like a measurement; ImuAccel carries no CRC, and one corrupt
+    # sample beyond what the drives can produce would otherwise derail the estimate.
+    max_accel: float = 8.0
     # Timing.
     batch_window: float = 0.012  # s, samples this close share one predict + update
     late_tolerance: float = 0.02  # s, older samples than filter time - this are dropped (except pose)
@@ -304,8 +309,9 @@ class StateEstimator:
 
     def accel(self, t: float, ax: float, ay: float, az: float) -> None:
         """Specific force (m/s^2, body frame, gravity included); the planar filter uses ax, ay."""
-        if not math.isfinite(az):
-            self._reject("accel")
+        bound = self._config.max_accel
+        if not (abs(ax) <= bound and abs(ay) <= bound and abs(az - STANDARD_GRAVITY) <= bound):
+            self._reject("accel")  # also catches NaN: every comparison with NaN is false
             return
         self._queue(t, "accel", (ax, ay))
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import shutil
 import socket
 import sys
 import time
@@ -170,7 +172,7 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"\nrecording failed: {recorder.failed}")
     else:
         print(f"\nrecording: {recorder.path}")
-        print(f"open it:   vtrack review {recorder.path}")
+        print(f"open it:   {_vtrack_command()} review {recorder.path}")
     return 1 if record["error"] else 0
 
 
@@ -195,3 +197,12 @@ def _rows(record: dict[str, Any], sim_time: float, wall: float, total_wall: floa
         ("result", "completed" if record["completed"]
          else f"FAILED: {record['error']}" if record["error"] else "not finished within the time limit"),
     ]
+
+
+def _vtrack_command() -> str:
+    """How the user can call this very `vtrack` (e.g. .venv/bin/vtrack when the venv is not active)."""
+    me = Path(sys.argv[0]).resolve()
+    on_path = shutil.which("vtrack")
+    if me.name == "vtrack" and not (on_path and Path(on_path).resolve() == me):
+        return os.path.relpath(me) if me.is_relative_to(Path.cwd()) else str(me)
+    return "vtrack"

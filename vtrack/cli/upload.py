@@ -124,11 +124,23 @@ class RunFollower:
     progress_s: float = 0.0
     errors: list[float] = field(default_factory=list)
     seen: bool = False
+    newest_t: float = -math.inf  # vehicle time of the newest message of our run
 
     def feed(self, leaf: str, message: dict[str, Any]) -> Outcome | None:
-        """Take one message (`leaf` is "telemetry" or "status"); the outcome once the run has ended."""
+        """Take one message (`leaf` is "telemetry" or "status"); the outcome once the run has ended.
+
+        Telemetry and status arrive through two subscribers whose callbacks may run on different
+        threads, so they can reach us out of order: a message older (vehicle time `t`) than the
+        newest one of our run was sent before it and says nothing about the run's end.
+        """
         state = str(message.get("state"))
         reason = str(message.get("reason") or "")
+        t = message.get("t")
+        if isinstance(t, int | float) and math.isfinite(t):
+            if t < self.newest_t:
+                return None
+            if message.get("trajectory_id") == self.trajectory_id:
+                self.newest_t = t
         if message.get("trajectory_id") != self.trajectory_id:
             if not self.seen:
                 return None  # sent before the vehicle accepted ours
