@@ -93,15 +93,19 @@ def load_config_file(path: str) -> zenoh.Config:
         raise CliError(f"zenoh configuration {path!r} is invalid: {short_error(exc)}", EXIT_ERROR) from None
 
 
+def loopback_config(mode: str, endpoints: str) -> zenoh.Config:
+    """A zenoh configuration in `mode` whose `endpoints` ("connect" or "listen") are the loopback
+    default, with multicast scouting off: nothing leaves the machine unless a file says so."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5(f"{endpoints}/endpoints", json.dumps([DEFAULT_ENDPOINT]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
 def client_config(path: str | None, connect: Sequence[str] | None) -> zenoh.Config:
     """The zenoh configuration of the file at `path` (or the loopback default), endpoints replaced."""
-    if path is None:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"client"')
-        config.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-    else:
-        config = load_config_file(path)
+    config = loopback_config("client", "connect") if path is None else load_config_file(path)
     if connect:
         try:
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))

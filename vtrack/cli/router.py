@@ -19,7 +19,7 @@ from typing import Any
 import zenoh
 
 from vtrack.cli.errors import EXIT_OK, CliError
-from vtrack.cli.ground import DEFAULT_ENDPOINT, endpoints, load_config_file, short_error
+from vtrack.cli.ground import DEFAULT_ENDPOINT, endpoints, load_config_file, loopback_config, short_error
 
 
 def add_parser(subparsers: Any) -> None:
@@ -37,10 +37,7 @@ def add_parser(subparsers: Any) -> None:
 def router_config(path: str | None, listen: list[str] | None) -> zenoh.Config:
     """The router's configuration: the file's (which must say mode "router") or the loopback default."""
     if path is None:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"router"')
-        config.insert_json5("listen/endpoints", json.dumps([DEFAULT_ENDPOINT]))
-        config.insert_json5("scouting/multicast/enabled", "false")
+        config = loopback_config("router", "listen")
     else:
         config = load_config_file(path)
         mode = json.loads(config.get_json("mode") or "null")
