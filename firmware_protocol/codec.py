@@ -12,6 +12,7 @@ rounds half away from zero, so the two can differ by one LSB only on an exact ti
 
 from __future__ import annotations
 
+import copy
 import math
 import operator
 from dataclasses import dataclass
@@ -283,10 +284,24 @@ def encode(msg: Message, counter: int = 0) -> tuple[int, bytes]:
     return layout.frame_id, body + bytes((_crc_update(layout.crc_seed, body) ^ _CRC_XOROUT,))
 
 
+class Frame(can.Message):
+    """A can.Message with a cheap deep copy: python-can's virtual bus deep-copies every frame it delivers,
+    and copy.deepcopy's generic path for the bytearray payload costs more than the rest of the copy."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> Frame:
+        return Frame(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                     is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                     is_error_frame=self.is_error_frame, channel=copy.deepcopy(self.channel, memo),
+                     dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                     bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
+
+
 def encode_frame(msg: Message, counter: int = 0, timestamp: float = 0.0) -> can.Message:
     """encode() as a python-can classic data frame (11-bit ID) stamped with ``timestamp``."""
     can_id, payload = encode(msg, counter)
-    return can.Message(arbitration_id=can_id, data=payload, is_extended_id=False, timestamp=timestamp)
+    return Frame(arbitration_id=can_id, data=payload, is_extended_id=False, timestamp=timestamp)
 
 
 # --- decode -----------------------------------------------------------------------------------------------

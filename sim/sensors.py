@@ -18,6 +18,7 @@ White noise per sample is density * sqrt(rate) (the discrete-time equivalent, as
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -106,18 +107,18 @@ class Sensors:
         self._dropouts = rng.random(8192).tolist()
         self._di = 0
 
-    def track_speeds(self, s: np.ndarray) -> TrackSpeeds:
+    def track_speeds(self, s: Sequence[float]) -> TrackSpeeds:
         sigma = self.noise.belt_speed
         return TrackSpeeds(s[ph.VBL] + sigma * self._n.next(), s[ph.VBR] + sigma * self._n.next())
 
-    def track_positions(self, s: np.ndarray) -> TrackPositions:
+    def track_positions(self, s: Sequence[float]) -> TrackPositions:
         return TrackPositions(math.floor(s[ph.SL] * self._tpm), math.floor(s[ph.SR] * self._tpm))
 
     def _walk(self, bias: list[float], step: float) -> None:
         for i in range(3):
             bias[i] += step * self._n.next()
 
-    def gyro(self, s: np.ndarray, rate_hz: float) -> ImuGyro:
+    def gyro(self, s: Sequence[float], rate_hz: float) -> ImuGyro:
         nz = self.noise
         self._walk(self._gyro_bias, nz.gyro_bias_walk / math.sqrt(rate_hz))
         sigma = nz.gyro_density * math.sqrt(rate_hz)
@@ -125,7 +126,7 @@ class Sensors:
         n = self._n
         return ImuGyro(b[0] + sigma * n.next(), b[1] + sigma * n.next(), s[ph.WZ] + b[2] + sigma * n.next())
 
-    def accel(self, s: np.ndarray, rate_hz: float) -> ImuAccel:
+    def accel(self, s: Sequence[float], rate_hz: float) -> ImuAccel:
         nz = self.noise
         self._walk(self._accel_bias, nz.accel_bias_walk / math.sqrt(rate_hz))
         sigma = nz.accel_density * math.sqrt(rate_hz)
@@ -137,7 +138,7 @@ class Sensors:
         return ImuAccel(fx + b[0] + sigma * n.next(), fy + b[1] + sigma * n.next(),
                         self._g_normal + b[2] + sigma * n.next())
 
-    def ground_velocity(self, s: np.ndarray) -> OdomVelocity:
+    def ground_velocity(self, s: Sequence[float]) -> OdomVelocity:
         if self._di == len(self._dropouts):
             self._dropouts = self._u.random(len(self._dropouts)).tolist()
             self._di = 0
@@ -150,7 +151,7 @@ class Sensors:
         quality = 100.0 - round(10.0 * (u - p) / (1.0 - p))
         return OdomVelocity(s[ph.VX] + sigma * self._n.next(), s[ph.VY] + sigma * self._n.next(), quality)
 
-    def pose(self, s_then: np.ndarray) -> OdomPose:
+    def pose(self, s_then: Sequence[float]) -> OdomPose:
         """The localiser's fix of the state `pose_latency` ago (the caller passes that state)."""
         nz = self.noise
         limit = 1000.0  # the localiser's working range, well inside the frame's +-1048 m

@@ -237,7 +237,7 @@ class Simulator:
     def _sample(self, step: int, t: float, status_changed: bool, out: list[can.Message]) -> None:
         """Append the frames due at `step` (state after that step)."""
         periods = self._periods
-        s = self.physics.row(step)
+        s = self.physics.row(step).tolist()  # Python floats: numpy scalars slow the per-frame arithmetic
         sensors = self.sensors
         if step % periods[TrackSpeeds] == 0:
             out.append(self._frame(sensors.track_speeds(s), t))
@@ -250,6 +250,6 @@ class Simulator:
         if step % periods[OdomVelocity] == 0:
             out.append(self._frame(sensors.ground_velocity(s), t))
         if step % periods[OdomPose] == 0:
-            out.append(self._frame(sensors.pose(self.physics.row(max(0, step - self._latency))), t))
+            out.append(self._frame(sensors.pose(self.physics.row(max(0, step - self._latency)).tolist()), t))
         if status_changed or step % periods[CrawlerStatus] == 0:
             out.append(self._frame(self.firmware.status(), t))

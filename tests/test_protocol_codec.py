@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import enum
 import json
@@ -464,3 +465,15 @@ def test_receive_loop_counts_bad_frames_by_reason_and_survives() -> None:
     assert received[:5] == [TrackSpeeds(0.01 * i, -0.01 * i) for i in range(5)]
     assert len(received) == 19
     assert all(math.isfinite(m.left_speed) and math.isfinite(m.right_speed) for m in received)
+
+
+def test_encoded_frames_deep_copy_to_equal_independent_frames() -> None:
+    """The virtual bus deep-copies each frame it delivers: the copy must equal the original and not
+    share its payload buffer (Frame's cheap __deepcopy__)."""
+    frame = encode_frame(MotorCommand(0.25, -0.5, Mode.DRIVE), counter=3, timestamp=1.5)
+    twin = copy.deepcopy(frame)
+    assert type(twin) is type(frame) and twin is not frame
+    assert twin.equals(frame) and twin.timestamp == 1.5
+    assert twin.data is not frame.data
+    twin.data[0] ^= 0xFF
+    assert decode_frame(frame).message == MotorCommand(0.25, -0.5, Mode.DRIVE)

@@ -203,8 +203,10 @@ class _PlanarEkf(ExtendedKalmanFilter):
         super().__init__(dim_x=_N, dim_z=8)
         self._unit_q = {True: np.diag(q_accel), False: np.diag(q_no_accel)}
         self._eye = np.eye(_N)
-        self._flat_pose = [r * _N + c for r, c in self._POSE_ENTRIES]
-        self._flat_all = self._flat_pose + [r * _N + c for r, c in self._ACCEL_ENTRIES]
+        # Flat indices as intp arrays: put() with a list of indices converts it on every call.
+        pose = [r * _N + c for r, c in self._POSE_ENTRIES]
+        self._flat_pose = np.array(pose, dtype=np.intp)
+        self._flat_all = np.array(pose + [r * _N + c for r, c in self._ACCEL_ENTRIES], dtype=np.intp)
 
     def predict_x(self, u: tuple[float, ...] = (0.0,)) -> None:  # type: ignore[override]
         dt = u[0]
@@ -223,10 +225,10 @@ class _PlanarEkf(ExtendedKalmanFilter):
             fy = u[2] - bay - gby - w * vx
             entries += [-dt * gby, dt * w, dt * vy, -dt, -dt * ct, -dt * st,
                         dt * gbx, -dt * w, -dt * vx, -dt, dt * st, -dt * ct]
-            F.flat[self._flat_all] = entries
+            F.put(self._flat_all, entries)
             vx_new, vy_new = vx + dt * fx, vy + dt * fy
         else:
-            F.flat[self._flat_pose] = entries
+            F.put(self._flat_pose, entries)
             vx_new, vy_new = vx, vy
         self.x = np.array([px + dt * (vx * c - vy * s), py + dt * (vx * s + vy * c),
                            wrap_angle(th + dt * w), vx_new, vy_new, w, bg, bax, bay, gx, gy])
@@ -247,6 +249,7 @@ class StateEstimator:
         q_no_accel = q_accel.copy()
         q_no_accel[[_VX, _VY]] = cfg.velocity_walk_no_accel**2
         self._ekf = _PlanarEkf(q_accel, q_no_accel)
+        self._h_rows: dict[tuple[int, ...], np.ndarray] = {}  # H for each combination of rows seen
         self._gates = {name: float(chi2.ppf(cfg.gate_probability, len(rows))) for name, rows in _ROWS.items()}
         self._r_belts = [cfg.belt_speed_std**2, cfg.belt_yaw_rate_std**2]
         self._timeouts = tuple((name, cfg.timeout(name)) for name in cfg.required)
@@ -448,15 +451,19 @@ class StateEstimator:
                 variance += [cfg.pose_position_std**2 / n] * 2 + [cfg.pose_heading_std**2 / n]
             sensors.append(sensor)
             rows += _ROWS[sensor]
-        H = _H_ALL[rows]
+        key = tuple(rows)
+        H = self._h_rows.get(key)
+        if H is None:
+            H = self._h_rows[key] = _H_ALL[rows]
         y = np.array(innovation)
-        S = H @ ekf.P @ H.T
-        S += np.diag(variance)
+        R = np.diag(variance)
+        S = H @ ekf.P @ H.T + R
+        S_list = S.tolist()  # Python floats for the small gating blocks
         keep: list[int] = []
         start = 0
         for sensor in sensors:
             size = len(_ROWS[sensor])
-            if _mahalanobis2(y, S, start, size) <= self._gates[sensor]:
+            if _mahalanobis2(innovation, S_list, start, size) <= self._gates[sensor]:
                 keep += range(start, start + size)
                 self._accepted(sensor)
             else:
@@ -469,9 +476,9 @@ class StateEstimator:
         if not keep:
             return
         if len(keep) < len(rows):
-            H, y, variance = H[keep], y[keep], [variance[i] for i in keep]
+            H, y, R = H[keep], y[keep], np.diag([variance[i] for i in keep])
         prior_x = ekf.x
-        x_new, P_new = kalman_update(prior_x, ekf.P, H @ prior_x + y, np.diag(variance), H)
+        x_new, P_new = kalman_update(prior_x, ekf.P, H @ prior_x + y, R, H)
         if not math.isfinite(float(x_new.sum()) + float(P_new.trace())):
             self._diverged = True  # keep the prior: never NaN in the state
             return
@@ -573,19 +580,20 @@ class StateEstimator:
                         P[:6, :6].copy(), status)
 
 
-def _mahalanobis2(y: np.ndarray, S: np.ndarray, start: int, size: int) -> float:
+def _mahalanobis2(y: list[float], S: list[list[float]], start: int, size: int) -> float:
     """y_b^T S_bb^-1 y_b for one sensor's block b = start:start+size (closed form below 3 rows)."""
     if size == 1:
-        v = float(y[start])
-        return v * v / float(S[start, start])
+        v = y[start]
+        return v * v / S[start][start]
     if size == 2:
         i, j = start, start + 1
-        a, b, c = float(S[i, i]), float(S[i, j]), float(S[j, j])
-        u, v = float(y[i]), float(y[j])
+        a, b, c = S[i][i], S[i][j], S[j][j]
+        u, v = y[i], y[j]
         det = a * c - b * b
         return math.inf if det <= 0.0 else (c * u * u - 2.0 * b * u * v + a * v * v) / det
     block = slice(start, start + size)
+    yb = np.array(y[block])
     try:
-        return float(y[block] @ np.linalg.solve(S[block, block], y[block]))
+        return float(yb @ np.linalg.solve(np.array([row[block] for row in S[block]]), yb))
     except np.linalg.LinAlgError:
         return math.inf
