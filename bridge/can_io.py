@@ -77,9 +77,9 @@ class CanLog:
                 continue
             try:
                 self._logger.on_message_received(msg)
-            except (OSError, ValueError) as exc:
-                self.failed = str(exc)
-                log.warning("CAN log %s stopped (control goes on): %s", self.path, exc)
+            except Exception as exc:  # any writer failure stops the log, never the loop
+                self.failed = f"{type(exc).__name__}: {exc}"
+                log.warning("CAN log %s stopped (control goes on): %s", self.path, self.failed)
 
     def close(self) -> None:
         """Write what is queued and close the file."""

@@ -30,6 +30,13 @@ from vtrack.trajectory import Trajectory
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 
+# Sensor timeouts for runs of separate processes paced by the wall clock on shared cores: a scheduling
+# stall of a simulator process longer than the 50 ms belt/gyro defaults is a real silence to the bridge
+# (and a FAULT, as it should be; 120 ms stalls were seen in CI). Runs that judge tracking, zenoh and
+# signals over the bus use these; the lockstep tests check the default timeouts exactly.
+TOLERANT_SENSORS_TOML = ("[sensors]\nbelts_timeout_s = 0.3\ngyro_timeout_s = 0.3\n"
+                         "ground_velocity_timeout_s = 0.3\npose_timeout_s = 0.4\n")
+
 
 def free_tcp_port() -> int:
     """A loopback TCP port free right now."""

@@ -145,7 +145,9 @@ def test_bus_off_error_frame_triggers_a_reopen() -> None:
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
 def test_can_log_records_both_directions(tmp_path: Path, suffix: str) -> None:
-    channel = f"vtrack-log-{uuid.uuid4().hex}"
+    # BLF stores a numeric channel that python-can takes from trailing digits of the channel name
+    # (as in "can0"): a name ending in a long hex number would not fit its 16 bits.
+    channel = f"vtrack-log-{uuid.uuid4().hex}-bus"
     path = tmp_path / f"traffic{suffix}"
     can_log = CanLog(path)
     io = CanIO(default_config().can, bus_factory=lambda: can.Bus(interface="virtual", channel=channel),
@@ -163,6 +165,16 @@ def test_can_log_records_both_directions(tmp_path: Path, suffix: str) -> None:
         can_log.close()
     read = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
     assert read == [(0x200, b"\x10\x20"), (0x100, b"\x30\x40")]
+
+
+def test_a_failing_can_log_writer_stops_the_log_with_a_reason_not_the_caller(tmp_path: Path) -> None:
+    """A frame the writer cannot store (BLF's 16-bit channel number) stops the log with a warning;
+    put() and close() go on working."""
+    can_log = CanLog(tmp_path / "traffic.blf")
+    can_log.put(can.Message(arbitration_id=0x200, data=b"\x01", is_extended_id=False, channel="bus987654"))
+    can_log.close()
+    assert can_log.failed is not None and "error" in can_log.failed
+    can_log.put(can.Message(arbitration_id=0x200, data=b"\x01", is_extended_id=False))  # ignored, no raise
 
 
 def test_can_log_refuses_unknown_formats(tmp_path: Path) -> None:

@@ -18,21 +18,15 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from bridge.testbench import Bench, truth_errors
+from bridge.testbench import TOLERANT_SENSORS_TOML, Bench, truth_errors
 from vtrack.paths import figure_eight, line
 from vtrack.payload import trajectory_to_payload
 
 pytestmark = pytest.mark.slow
 
-# Two processes paced by the wall clock on 2 shared cores: a scheduling stall of the simulator longer
-# than the 50 ms belt/gyro timeouts is a real silence to the bridge (and a FAULT, as it should be).
-# These runs judge tracking over the bus, so they allow 100 ms; the lockstep tests check the defaults.
-TOLERANT = "[sensors]\nbelts_timeout_s = 0.1\ngyro_timeout_s = 0.1\n"
-
-
 def tolerant_config(tmp_path: Path) -> list[str]:
     path = tmp_path / "bridge.toml"
-    path.write_text(TOLERANT)
+    path.write_text(TOLERANT_SENSORS_TOML)
     return ["--config", str(path)]
 
 

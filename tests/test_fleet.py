@@ -27,6 +27,7 @@ from typing import Any
 
 import pytest
 
+from bridge.testbench import TOLERANT_SENSORS_TOML
 from vtrack.cli.ground import Ground, client_config
 from vtrack.cli.main import main
 from vtrack.paths import line
@@ -107,9 +108,13 @@ class Fleet:
                 env=env,
                 log=self.tmp / f"{vehicle}-sim.log",
             )
+            bridge_config = self.tmp / f"{vehicle}-bridge.toml"
+            bridge_config.write_text(TOLERANT_SENSORS_TOML)
             self.bridges[vehicle] = python(
                 "-m",
                 "bridge",
+                "--config",
+                str(bridge_config),
                 "--vehicle-id",
                 vehicle,
                 "--zenoh-config",
