@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from vtrack.errors import VtrackError
+from vtrack.errors import VtrackError, require_positive
 from vtrack.strategies import STRATEGY_NAMES
 from vtrack.vehicle import VehicleParams
 
@@ -131,9 +131,7 @@ class BridgeConfig:
             "zenoh.retry_s": self.zenoh.retry_s,
             "log.batch_s": self.log.batch_s,
         }
-        for name, value in positive.items():
-            if not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"{name} must be finite and > 0, got {value!r}")
+        require_positive("", positive, ConfigError)
         if self.rate_hz > 1000.0:
             raise ConfigError(f"bridge.rate_hz must be <= 1000 Hz, got {self.rate_hz!r}")
         if not math.isfinite(self.sensors.pose_latency_s) or not (

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from sim.errors import SimConfigError
+from vtrack.errors import require_positive
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,10 +33,8 @@ class DriveParams:
     friction: float = 2.0  # N/(m/s), viscous drive friction (also when coasting)
 
     def __post_init__(self) -> None:
-        for name in ("lag_tau", "kp", "force_limit", "reflected_mass"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise SimConfigError(f"drive parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("drive parameter", {name: getattr(self, name) for name in (
+            "lag_tau", "kp", "force_limit", "reflected_mass")}, SimConfigError)
         for name in ("ki", "friction"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):

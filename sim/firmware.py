@@ -33,6 +33,7 @@ from firmware_protocol.messages import (
     MotorCommand,
 )
 from sim.errors import SimConfigError
+from vtrack.errors import require_positive
 from vtrack.vehicle import VehicleParams
 
 MOTOR_COMMAND_ID = MESSAGE_IDS[MotorCommand]
@@ -57,11 +58,9 @@ class FirmwareParams:
     drive_efficiency: float = 0.6  # mechanical power / electrical power of the drives
 
     def __post_init__(self) -> None:
-        for name in ("command_timeout", "brake_decel", "battery_full", "battery_empty", "battery_capacity",
-                     "drive_efficiency"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise SimConfigError(f"firmware parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("firmware parameter", {name: getattr(self, name) for name in (
+            "command_timeout", "brake_decel", "battery_full", "battery_empty", "battery_capacity",
+            "drive_efficiency")}, SimConfigError)
         for name in ("boot_time", "battery_resistance", "idle_current"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):

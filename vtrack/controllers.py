@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.errors import NonFiniteError, VtrackError, require_positive
 from vtrack.geometry import Pose2D, rotate, rotate_inverse, wrap_angle
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains, kanayama_values
 from vtrack.kinematics import VirtualRobot, belt_speeds, saturate_belts
@@ -121,9 +121,7 @@ class VirtualRobotController:
         checked = {"x_o_bound": bound, "end_tolerance": end_tolerance, "dt_alpha": dt_alpha}
         if max_belt_accel is not None:
             checked["max_belt_accel"] = max_belt_accel
-        for name, value in checked.items():
-            if not math.isfinite(value) or value <= 0.0:
-                raise VtrackError(f"controller parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("controller parameter", checked)
         self.gains = gains
         self.vehicle = vehicle
         self.x_o_bound = bound

@@ -55,7 +55,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from filterpy.kalman import update as kalman_update
 from scipy.stats import chi2
 
-from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.errors import NonFiniteError, VtrackError, require_positive
 from vtrack.geometry import Pose2D, wrap_angle
 from vtrack.trajectory import STANDARD_GRAVITY
 from vtrack.vehicle import DEFAULT_VEHICLE
@@ -134,12 +134,10 @@ class EstimatorConfig:
     pose_history: float = 0.5  # s of past estimates kept for delayed pose fixes
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, float | int):
-                continue
-            if not (math.isfinite(value) and value > 0.0):
-                raise VtrackError(f"estimator parameter {f.name} must be finite and > 0, got {value!r}")
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        require_positive("estimator parameter", {
+            name: value for name, value in values.items()
+            if isinstance(value, float | int) and not isinstance(value, bool)})
         if not (0.0 < self.gate_probability < 1.0):
             raise VtrackError(f"estimator gate_probability must lie in (0, 1), got {self.gate_probability!r}")
         unknown = [name for name in self.required if name not in SENSORS]

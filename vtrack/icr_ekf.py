@@ -28,7 +28,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.errors import NonFiniteError, VtrackError, require_positive
 from vtrack.kinematics import Motion, VirtualRobot
 
 
@@ -51,10 +51,8 @@ class IcrEkfConfig:
     max_dt: float = 0.5  # longest time step credited to the random walk (s)
 
     def __post_init__(self) -> None:
-        for name in ("process_std", "initial_std", "omega_min", "x_bound", "y_bound", "max_dt"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise VtrackError(f"ICR EKF {name} must be finite and > 0, got {value!r}")
+        require_positive("ICR EKF", {name: getattr(self, name) for name in (
+            "process_std", "initial_std", "omega_min", "x_bound", "y_bound", "max_dt")})
         stds = self.measurement_std
         if len(stds) != 3 or not all(math.isfinite(s) and s > 0.0 for s in stds):
             raise VtrackError(f"ICR EKF measurement_std must be three finite numbers > 0, got {stds!r}")

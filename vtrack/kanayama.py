@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.errors import NonFiniteError, require_positive
 from vtrack.geometry import Pose2D, rotate_inverse, wrap_angle
 from vtrack.virtual_trajectory import VirtualTarget
 
@@ -23,10 +23,7 @@ class KanayamaGains:
     ktheta: float
 
     def __post_init__(self) -> None:
-        for name in ("kx", "ky", "ktheta"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0.0:
-                raise VtrackError(f"Kanayama gain {name} must be finite and > 0, got {value!r}")
+        require_positive("Kanayama gain", {"kx": self.kx, "ky": self.ky, "ktheta": self.ktheta})
 
     @classmethod
     def from_damping(cls, zeta: float, omega_n: float, v_nominal: float,
@@ -36,10 +33,8 @@ class KanayamaGains:
         1/kx is the time constant of the along-track error; the lateral error is a second-order
         system with natural frequency V sqrt(ky) and damping ratio ktheta / (2 sqrt(ky)).
         """
-        for name, value in (("zeta", zeta), ("omega_n", omega_n), ("v_nominal", v_nominal),
-                            ("time_constant_x", time_constant_x)):
-            if not math.isfinite(value) or value <= 0.0:
-                raise VtrackError(f"Kanayama design parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("Kanayama design parameter", {
+            "zeta": zeta, "omega_n": omega_n, "v_nominal": v_nominal, "time_constant_x": time_constant_x})
         ky = (omega_n / v_nominal) ** 2
         return cls(kx=1.0 / time_constant_x, ky=ky, ktheta=2.0 * zeta * math.sqrt(ky))
 

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from vtrack.errors import TrajectoryError
+from vtrack.errors import TrajectoryError, require_positive
 from vtrack.geometry import Pose2D
 from vtrack.trajectory import Trajectory, TrajectoryLimits
 
@@ -265,9 +265,7 @@ def _grid(length: float) -> np.ndarray:
 
 
 def _positive(**values: float) -> None:
-    for name, value in values.items():
-        if not math.isfinite(value) or value <= 0.0:
-            raise TrajectoryError(f"path parameter {name} must be finite and > 0, got {value!r}")
+    require_positive("path parameter", values, TrajectoryError)
 
 
 def _timed(s: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, kappa: np.ndarray,

@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass
 
 from vtrack.ar import IntegratedAR
-from vtrack.errors import VtrackError
+from vtrack.errors import VtrackError, require_positive
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
 from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
 
@@ -65,10 +65,8 @@ class PredictorConfig:
             raise VtrackError(f"predictor forgetting must lie in (0, 1], got {self.forgetting!r}")
         if not isinstance(self.horizon_steps, int) or self.horizon_steps < 0:
             raise VtrackError(f"predictor horizon_steps must be an integer >= 0, got {self.horizon_steps!r}")
-        for name in ("min_information", "x_bound", "y_bound", "omega_min"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise VtrackError(f"predictor {name} must be finite and > 0, got {value!r}")
+        require_positive("predictor", {name: getattr(self, name)
+                                       for name in ("min_information", "x_bound", "y_bound", "omega_min")})
         low, high = self.tread_bounds
         if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low < high):
             raise VtrackError(f"predictor tread_bounds must satisfy 0 < min < max, got {self.tread_bounds!r}")

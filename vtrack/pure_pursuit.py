@@ -14,7 +14,6 @@ geometric.
 
 from __future__ import annotations
 
-import math
 from bisect import bisect_left, bisect_right
 
 import numpy as np
@@ -27,7 +26,7 @@ from vtrack.controllers import (
     end_reached,
     tracking_error,
 )
-from vtrack.errors import VtrackError
+from vtrack.errors import VtrackError, require_positive
 from vtrack.geometry import Pose2D, rotate_inverse
 from vtrack.kinematics import VirtualRobot, belt_speeds, saturate_belts
 from vtrack.trajectory import Trajectory
@@ -56,9 +55,7 @@ class RegulatedPurePursuit:
                       "regulated_min_speed": regulated_min_speed, "approach_distance": approach_distance,
                       "approach_min_speed": approach_min_speed, "end_tolerance": end_tolerance,
                       "along_gain": along_gain, "max_along_speed": max_along_speed}
-        for name, value in parameters.items():
-            if not math.isfinite(value) or value <= 0.0:
-                raise VtrackError(f"pure pursuit parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("pure pursuit parameter", parameters)
         if min_lookahead > max_lookahead:
             raise VtrackError(f"min_lookahead {min_lookahead} m must not exceed "
                               f"max_lookahead {max_lookahead} m")

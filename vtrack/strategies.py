@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from vtrack.controllers import Controller, VirtualRobotController
-from vtrack.errors import VtrackError
+from vtrack.errors import VtrackError, require_positive
 from vtrack.icr_ekf import IcrEkf, IcrEkfConfig
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains
 from vtrack.kinematics import Motion, VirtualRobot
@@ -68,9 +68,8 @@ class DriftFilter:
 
     def __init__(self, time_constant: float = DRIFT_TIME_CONSTANT_S, bound: float = DRIFT_BOUND,
                  min_speed: float = DRIFT_MIN_SPEED) -> None:
-        for name, value in (("time_constant", time_constant), ("bound", bound), ("min_speed", min_speed)):
-            if not (math.isfinite(value) and value > 0.0):
-                raise VtrackError(f"drift filter {name} must be finite and > 0, got {value!r}")
+        require_positive("drift filter", {"time_constant": time_constant, "bound": bound,
+                                          "min_speed": min_speed})
         self.time_constant = time_constant
         self.bound = bound
         self.min_speed = min_speed

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vtrack.errors import InfeasibleError, NonFiniteError, TrajectoryError
+from vtrack.errors import InfeasibleError, NonFiniteError, TrajectoryError, require_positive
 from vtrack.geometry import Pose2D, wrap_angle
 from vtrack.vehicle import VehicleParams
 
@@ -67,10 +67,7 @@ class TrajectoryLimits:
         names = ["max_speed", "max_yaw_rate", "max_lateral_accel", "consistency_tol"]
         if self.max_yaw_accel is not None:
             names.append("max_yaw_accel")
-        for name in names:
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0.0:
-                raise TrajectoryError(f"trajectory limit {name} must be finite and > 0, got {value!r}")
+        require_positive("trajectory limit", {name: getattr(self, name) for name in names}, TrajectoryError)
         if self.max_samples < 2:
             raise TrajectoryError(f"trajectory limit max_samples must be >= 2, got {self.max_samples!r}")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vtrack.errors import VtrackError
+from vtrack.errors import VtrackError, require_positive
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,11 +22,9 @@ class VehicleParams:
     cog_offset: float = 0.0  # longitudinal centre-of-gravity offset, + forward (m)
 
     def __post_init__(self) -> None:
-        for name in ("gauge", "track_length", "track_width", "mass", "max_belt_speed",
-                     "max_belt_accel", "ticks_per_metre"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0.0:
-                raise VtrackError(f"vehicle parameter {name} must be finite and > 0, got {value!r}")
+        require_positive("vehicle parameter", {name: getattr(self, name) for name in (
+            "gauge", "track_length", "track_width", "mass", "max_belt_speed", "max_belt_accel",
+            "ticks_per_metre")})
         if not math.isfinite(self.cog_offset) or abs(self.cog_offset) >= self.track_length / 2:
             raise VtrackError(
                 f"vehicle parameter cog_offset must lie within the track contact "
