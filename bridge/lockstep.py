@@ -4,7 +4,7 @@ Each control period: the simulator runs to the cycle time and its frames cross t
 `preserve_timestamps`, so a frame keeps its simulation time and receipt time = simulation time); the
 loop reads, updates and writes at that time; its frames cross back to the simulated firmware. No wall
 clock anywhere: a run is deterministic under the simulator's seed. The "oracle" strategy is handed the
-true virtual robot (paper Eq. 6 applied to the simulator's true motion) every cycle.
+true motion every cycle: its virtual robot (paper Eq. 6) and its drift.
 
 transport="direct" hands the very same can.Message frames over without the virtual bus, which only
 copies them (python-can deep-copies every frame it delivers: ~10 us each, ~100 us per cycle here).
@@ -30,7 +30,7 @@ from bridge.records import CycleRecord, Event
 from firmware_protocol.messages import BridgeState
 from sim.simulator import SimConfig, Simulator
 from vtrack.errors import VtrackError
-from vtrack.kinematics import UnobservableError, VirtualRobot, virtual_robot
+from vtrack.kinematics import VirtualRobot
 from vtrack.metrics import RunMetrics, desired_at, run_metrics
 from vtrack.strategies import OracleParameters, make_strategy
 
@@ -138,7 +138,7 @@ class Lockstep:
         self.t = now = self._k * self.period
         frames = self.sim.run_until(now)
         if self._oracle is not None:
-            self._feed_oracle()
+            self._oracle.set_true_motion(self.sim.true_motion())
         loop = self.loop
         if self._buses is None:
             loop.read([(frame.timestamp, frame) for frame in frames])
@@ -167,15 +167,6 @@ class Lockstep:
         if self.recorder is not None:
             self.recorder.record(record)
         self._collect()
-
-    def _feed_oracle(self) -> None:
-        m = self.sim.true_motion()
-        try:
-            robot = virtual_robot(m.v_ox, m.v_oy, m.omega, m.v_r, m.v_l)
-        except UnobservableError:
-            return  # not turning: the oracle keeps its last truth
-        assert self._oracle is not None
-        self._oracle.set_truth(robot)  # the oracle clips it to the bounds the estimating sources use
 
     def _collect(self) -> None:
         events, paths = self.loop.drain_events()

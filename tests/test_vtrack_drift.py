@@ -91,10 +91,14 @@ def test_naive_has_no_drift_term_and_the_virtual_robot_strategies_use_their_sour
 def test_the_oracle_takes_the_true_drift_when_given_the_true_motion():
     oracle = OracleParameters(GAUGE_ROBOT, x_bound=0.15, y_bound=0.25, tread_bounds=(0.15, 1.5),
                               drift=DriftFilter())
-    oracle.set_truth(VirtualRobot(0.1, 0.0, 0.3))
-    oracle.set_true_motion(Motion(0.0, 0.3, -0.1 * 0.2 - 0.01, 0.2, 0.27, 0.33))
-    assert oracle.drift() == pytest.approx(-0.01)
-    oracle.set_true_motion(Motion(0.01, 0.3, 0.5, 0.0, 0.3, 0.3))
+    # Turning: Eq. 6 of the true motion is the true robot, and it explains all the lateral motion.
+    oracle.set_true_motion(Motion(0.0, 0.3, -0.1 * 0.2, 0.2, 0.27, 0.33))
+    assert oracle.truth.x == pytest.approx(0.1) and oracle.truth.tread == pytest.approx(0.3)
+    assert oracle.drift() == pytest.approx(0.0)
+    # Sliding sideways without turning (a slope): the robot is kept, the slide is the true drift.
+    oracle.set_true_motion(Motion(0.01, 0.3, -0.01, 0.0, 0.3, 0.3))
+    assert oracle.truth.x == pytest.approx(0.1) and oracle.drift() == pytest.approx(-0.01)
+    oracle.set_true_motion(Motion(0.02, 0.3, 0.5, 0.0, 0.3, 0.3))
     assert oracle.drift() == 0.1  # bounded like the filter
     oracle.reset()
     assert oracle.drift() == 0.0

@@ -16,6 +16,7 @@ against through the drift extension of paper Eq. 11 (`vtrack.virtual_trajectory.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from vtrack.controllers import Controller, VirtualRobotController
 from vtrack.errors import VtrackError, require_positive
 from vtrack.icr_ekf import IcrEkf, IcrEkfConfig
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains
-from vtrack.kinematics import Motion, VirtualRobot
+from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.pure_pursuit import RegulatedPurePursuit
 from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
@@ -176,7 +177,8 @@ class IcrEkfParameters:
 
 
 class OracleParameters:
-    """The true instantaneous virtual robot, handed in by the simulation through `set_truth`.
+    """The true instantaneous virtual robot, handed in by the simulation through `set_true_motion`
+    (or directly, already computed, through `set_truth`).
 
     Eq. 6 applied to the true motion runs off to infinity as w -> 0, so the truth is clipped to
     the same bounds the estimating sources use (|x|, |y| <= the bounds, T' within tread_bounds):
@@ -210,7 +212,10 @@ class OracleParameters:
                                    min(high, max(low, robot.tread)))
 
     def set_true_motion(self, motion: Motion) -> None:
-        """The simulator's true body motion this cycle: drift() becomes the true drift."""
+        """The simulator's true body motion this cycle: the true virtual robot (paper Eq. 6 of it, the
+        last one kept while the motion does not turn) and, from now on, the true drift."""
+        with contextlib.suppress(UnobservableError):  # not turning: centre at infinity, keep the last
+            self.set_truth(virtual_robot(motion.v_ox, motion.v_oy, motion.omega, motion.v_r, motion.v_l))
         bound = DRIFT_BOUND if self._drift is None else self._drift.bound
         raw = motion.v_oy + self._truth.x * motion.omega
         self._true_drift = min(bound, max(-bound, raw)) if motion.v_ox >= DRIFT_MIN_SPEED else 0.0
