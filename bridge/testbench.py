@@ -58,13 +58,20 @@ def udp_can_env(port: int) -> dict[str, str]:
             "CAN_CONFIG": json.dumps({"hop_limit": 0, "port": port})}
 
 
+def zenoh_test_config(mode: str, **endpoints: list[str]) -> zenoh.Config:
+    """A zenoh configuration for tests: `mode`, the given "listen"/"connect" endpoint lists, multicast
+    scouting off (nothing leaves the machine)."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    for kind, values in endpoints.items():
+        config.insert_json5(f"{kind}/endpoints", json.dumps(values))
+    return config
+
+
 def zenoh_client_config(port: int) -> zenoh.Config:
     """A client session to a loopback endpoint, multicast scouting off."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
+    return zenoh_test_config("client", connect=[f"tcp/127.0.0.1:{port}"])
 
 
 def read_truth(path: str | Path) -> dict[str, np.ndarray]:

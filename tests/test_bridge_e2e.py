@@ -4,7 +4,6 @@ truth CSV is the judge."""
 
 from __future__ import annotations
 
-import json
 import math
 import signal
 import socket
@@ -18,7 +17,7 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from bridge.testbench import TOLERANT_SENSORS_TOML, Bench, truth_errors
+from bridge.testbench import TOLERANT_SENSORS_TOML, Bench, truth_errors, zenoh_test_config
 from vtrack.paths import figure_eight, line
 from vtrack.payload import trajectory_to_payload
 
@@ -156,11 +155,7 @@ def test_zenoh_unreachable_mid_run_control_goes_on(tmp_path: Path) -> None:
     router_port = Bench(tmp_path / "probe").zenoh_port
 
     def router() -> zenoh.Session:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"router"')
-        config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{router_port}"]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        return zenoh.open(config)
+        return zenoh.open(zenoh_test_config("router", listen=[f"tcp/127.0.0.1:{router_port}"]))
 
     client = {"mode": "client", "connect": {"endpoints": [f"tcp/127.0.0.1:{router_port}"]},
               "scouting": {"multicast": {"enabled": False}}}

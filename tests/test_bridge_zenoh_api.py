@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import queue
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -14,24 +13,16 @@ from typing import Any
 import pytest
 import zenoh
 
+from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import DEFAULT_LISTEN, ZenohApi, ZenohConfigError, default_config, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def peer_config(*, listen: int | None = None, connect: int | None = None, mode: str = "peer") -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{listen}"] if listen else []))
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{connect}"] if connect else []))
-    return config
+    return zenoh_test_config(mode, listen=[f"tcp/127.0.0.1:{listen}"] if listen else [],
+                             connect=[f"tcp/127.0.0.1:{connect}"] if connect else [])
 
 
 class Handler:
@@ -54,7 +45,7 @@ class Handler:
 
 @pytest.fixture
 def api_and_client() -> Iterator[tuple[ZenohApi, zenoh.Session, Handler]]:
-    port = free_port()
+    port = free_tcp_port()
     handler = Handler()
     api = ZenohApi("crawler1", handler, config_factory=lambda: peer_config(listen=port))
     assert api.start(), api.last_error
@@ -123,7 +114,7 @@ def test_telemetry_status_and_liveliness(api_and_client) -> None:
 
 
 def test_liveliness_token_goes_away_with_the_service() -> None:
-    port = free_port()
+    port = free_tcp_port()
     api = ZenohApi("crawler3", Handler(), config_factory=lambda: peer_config(listen=port))
     assert api.start()
     client = zenoh.open(peer_config(connect=port))
@@ -140,7 +131,7 @@ def test_liveliness_token_goes_away_with_the_service() -> None:
 
 
 def test_unreachable_router_does_not_block_and_is_retried() -> None:
-    dead = free_port()
+    dead = free_tcp_port()
     api = ZenohApi("crawler1", Handler(), config_factory=lambda: peer_config(connect=dead, mode="client"),
                    retry_s=0.1)
     started = time.monotonic()

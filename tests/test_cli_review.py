@@ -24,6 +24,7 @@ import rerun.blueprint as rrb
 
 from bridge.recorder import Recorder
 from bridge.records import CycleRecord, DesiredPath, Event
+from bridge.testbench import free_tcp_port
 from vtrack.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -223,17 +224,12 @@ def test_the_native_viewer_needs_a_display(
     )
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.mark.parametrize("with_blueprint", [True, False])
 def test_web_serves_rerun_viewer_on_localhost(tmp_path: Path, with_blueprint: bool) -> None:
     path = tmp_path / "run.rrd"
     write_schema_recording(path, blueprint=with_blueprint)
-    web, grpc = free_port(), free_port()
+    web, grpc = free_tcp_port(), free_tcp_port()
     child = subprocess.Popen(
         [
             sys.executable,

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -14,16 +12,12 @@ from typing import Any
 import pytest
 import zenoh
 
+from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import ZenohApi
 from vtrack.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_router(*argv: str) -> subprocess.Popen[str]:
@@ -51,7 +45,7 @@ def stop(child: subprocess.Popen[str]) -> tuple[int, str]:
 
 @pytest.fixture
 def router() -> Iterator[tuple[str, subprocess.Popen[str]]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     child = start_router("--listen", endpoint)
     try:
         yield endpoint, child
@@ -61,11 +55,7 @@ def router() -> Iterator[tuple[str, subprocess.Popen[str]]]:
 
 
 def client(endpoint: str) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return config
+    return zenoh_test_config("client", connect=[endpoint])
 
 
 def test_vehicles_and_commands_meet_through_the_router(
@@ -100,7 +90,7 @@ def test_vehicles_and_commands_meet_through_the_router(
 
 
 def test_it_says_where_it_listens() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     child = subprocess.Popen(
         [sys.executable, "-m", "vtrack.cli.main", "router", "--listen", endpoint],
         cwd=ROOT,

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import ZenohApi
 from vtrack.cli.main import main
 
@@ -31,19 +31,7 @@ LINE = "t,x,y,theta,v,omega\n0,0,0,0,0.2,0\n0.5,0.1,0,0,0.2,0\n1.0,0.2,0,0,0.2,0
 ERRORS = [(0.01, 0.0), (0.0, -0.02), (0.03, 0.04), (-0.01, 0.01)]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
-
-def zenoh_config(mode: str, **endpoints: list[str]) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    for kind, values in endpoints.items():
-        config.insert_json5(f"{kind}/endpoints", json.dumps(values))
-    return config
 
 
 class ScriptedVehicle:
@@ -59,7 +47,7 @@ class ScriptedVehicle:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.api = ZenohApi(
-            vehicle_id, self._handle, config_factory=lambda: zenoh_config("client", connect=[endpoint])
+            vehicle_id, self._handle, config_factory=lambda: zenoh_test_config("client", connect=[endpoint])
         )
 
     def start(self, *, announce: bool = True) -> None:
@@ -151,8 +139,8 @@ class ScriptedVehicle:
 
 @pytest.fixture(scope="module")
 def router() -> Iterator[str]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config("router", listen=[endpoint]))
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(zenoh_test_config("router", listen=[endpoint]))
     yield endpoint
     session.close()
 
@@ -343,7 +331,7 @@ def test_an_unknown_vehicle_is_named_with_the_live_ones(
 def test_an_unreachable_router_is_one_line_and_exit_3(
     line: Path, command: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     assert main([str(line) if a == "LINE" else a for a in command] + ["--connect", endpoint]) == 3
     err = capsys.readouterr().err
     assert err == (
@@ -377,7 +365,7 @@ def test_bad_options_and_configurations_are_one_line_errors(
 def test_watch_redraws_in_place_on_a_terminal(
     router: str, vehicles: dict[str, ScriptedVehicle], tmp_path: Path
 ) -> None:
-    session = f"vtrack-watch-{free_port()}"
+    session = f"vtrack-watch-{free_tcp_port()}"
     command = f"{sys.executable} -m vtrack.cli.main watch --vehicle crawler1 --connect {router} --rate 20"
     subprocess.run(
         ["tmux", "new-session", "-d", "-s", session, "-x", "120", "-y", "30", "-c", str(ROOT), command],

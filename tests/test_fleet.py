@@ -16,7 +16,6 @@ import math
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,7 +26,7 @@ from typing import Any
 
 import pytest
 
-from bridge.testbench import TOLERANT_SENSORS_TOML
+from bridge.testbench import TOLERANT_SENSORS_TOML, free_tcp_port, free_udp_port
 from vtrack.cli.ground import Ground, client_config
 from vtrack.cli.main import main
 from vtrack.paths import line
@@ -39,12 +38,6 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"  # interface-local IPv6 multicast: never leaves the host
 VEHICLES = {"crawler1": 0.5, "crawler2": 0.6, "crawler3": 0.7}  # vehicle id -> length of its line (m)
 SPEED = 0.2  # m/s
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET6 if kind == socket.SOCK_DGRAM else socket.AF_INET, kind) as s:
-        s.bind(("::" if kind == socket.SOCK_DGRAM else "127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def python(*argv: str, env: dict[str, str] | None = None, log: Path | None = None) -> subprocess.Popen[str]:
@@ -67,7 +60,7 @@ def terminate(child: subprocess.Popen[str]) -> int:
 class Fleet:
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         self.bridges: dict[str, subprocess.Popen[str]] = {}
         self.sims: dict[str, subprocess.Popen[str]] = {}
         self.router: subprocess.Popen[str] | None = None
@@ -96,7 +89,7 @@ class Fleet:
                 os.environ,
                 CAN_INTERFACE="udp_multicast",
                 CAN_CHANNEL=GROUP,
-                CAN_CONFIG=json.dumps({"hop_limit": 0, "port": free_port(socket.SOCK_DGRAM)}),
+                CAN_CONFIG=json.dumps({"hop_limit": 0, "port": free_udp_port()}),
             )
             self.sims[vehicle] = python(
                 "-m",

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from bridge.testbench import free_tcp_port
 from bridge.zenoh_api import ZenohApi
 from vtrack.cli.main import main
 
@@ -32,11 +32,6 @@ DEPLOY = ROOT / "deploy"
 PASSWORDS = {"ground-station": "gs-Secret-1", "crawler1": "c1-Secret-2", "crawler2": "c2-Secret-3"}
 TRAJECTORY = "t,x,y,theta,v,omega\n0,0,0,0,0.2,0\n0.5,0.1,0,0,0.2,0\n1.0,0.2,0,0,0.2,0\n"
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _replace(text: str, old: str, new: str) -> str:
@@ -99,7 +94,7 @@ def _make_certs(out: Path, *vehicles: str) -> None:
 @pytest.fixture(scope="module")
 def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
     tmp = tmp_path_factory.mktemp("security")
-    net = Network(tmp, free_port(), tmp / "tls", tmp / "untrusted")
+    net = Network(tmp, free_tcp_port(), tmp / "tls", tmp / "untrusted")
     _make_certs(net.tls, "crawler1", "crawler2")
     _make_certs(net.untrusted, "crawler1")
     (tmp / "zenoh-users.txt").write_text("".join(f"{user}:{pw}\n" for user, pw in PASSWORDS.items()))
