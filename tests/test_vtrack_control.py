@@ -11,9 +11,9 @@ import pytest
 from vtrack import paths
 from vtrack.controllers import ControlOutput, VirtualRobotController
 from vtrack.errors import NonFiniteError, VtrackError
-from vtrack.geometry import Pose2D, rotate, wrap_angle
+from vtrack.geometry import Pose2D, wrap_angle
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains, kanayama
-from vtrack.kinematics import VirtualRobot
+from vtrack.kinematics import VirtualRobot, advance_pose
 from vtrack.pure_pursuit import RegulatedPurePursuit
 from vtrack.trajectory import Trajectory
 from vtrack.vehicle import DEFAULT_VEHICLE
@@ -23,25 +23,6 @@ PERIOD = 0.01
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
 IDEAL = VirtualRobot(0.0, 0.0, DEFAULT_VEHICLE.gauge)
 SLIPPING = VirtualRobot(0.04, 0.01, 0.40)  # the plant's true virtual robot
-
-
-def plant_step(pose: Pose2D, robot: VirtualRobot, right: float, left: float, h: float) -> Pose2D:
-    """Exact motion over h of a rigid body whose belts drive it as the virtual robot `robot`.
-
-    The virtual centre O' moves like a unicycle at V = (v_r + v_l)/2, w = (v_r - v_l)/T' (Eq. 5):
-    an exact arc for belts held constant (zero-order hold), so no discretisation error enters.
-    """
-    v, w = 0.5 * (right + left), (right - left) / robot.tread
-    ox, oy = rotate(pose.theta, robot.x, robot.y)
-    x, y, theta = pose.x + ox, pose.y + oy, pose.theta + w * h
-    if abs(w) > 1e-12:
-        x += v / w * (math.sin(theta) - math.sin(pose.theta))
-        y -= v / w * (math.cos(theta) - math.cos(pose.theta))
-    else:
-        x += v * h * math.cos(pose.theta)
-        y += v * h * math.sin(pose.theta)
-    ox, oy = rotate(theta, robot.x, robot.y)
-    return Pose2D(x - ox, y - oy, theta)
 
 
 def closed_loop(controller, trajectory: Trajectory, plant: VirtualRobot, model: VirtualRobot,
@@ -55,7 +36,7 @@ def closed_loop(controller, trajectory: Trajectory, plant: VirtualRobot, model: 
         rows.append((t, math.hypot(out.error.x, out.error.y), out.error.theta))
         if out.finished or t > trajectory.duration + extra:
             return np.array(rows), out
-        pose = plant_step(pose, plant, out.command.right, out.command.left, PERIOD)
+        pose = advance_pose(pose, plant, out.command.right, out.command.left, PERIOD)
         n += 1
 
 

@@ -9,10 +9,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.geometry import Pose2D, rotate
 from vtrack.kinematics import (
     Motion,
     UnobservableError,
     VirtualRobot,
+    advance_pose,
     belt_speeds,
     robot_speeds,
     saturate_belts,
@@ -123,3 +125,19 @@ def test_saturation_keeps_curvature_and_respects_the_limit(v_r, v_l, limit):
 def test_saturation_refuses_non_positive_limit():
     with pytest.raises(VtrackError, match="limit"):
         saturate_belts(0.3, 0.2, 0.0)
+
+
+def test_advance_pose_is_the_exact_arc_of_the_virtual_robot() -> None:
+    """advance_pose agrees with fine Euler steps of the rigid body whose virtual robot is fixed, and the
+    measured virtual robot of that body's motion is the one it was driven as (Eq. 6 inverts Eq. 5)."""
+    robot, v_r, v_l, h = VirtualRobot(0.04, -0.02, 0.35), 0.42, 0.18, 0.5
+    exact = advance_pose(Pose2D(0.3, -0.2, 0.7), robot, v_r, v_l, h)
+    v, w = 0.5 * (v_r + v_l), (v_r - v_l) / robot.tread
+    v_ox, v_oy = v + w * robot.y, -w * robot.x  # the centre's body velocity when O' moves at (v, 0)
+    measured = virtual_robot(v_ox, v_oy, w, v_r, v_l)
+    assert (measured.x, measured.y, measured.tread) == pytest.approx((robot.x, robot.y, robot.tread))
+    x, y, theta, n = 0.3, -0.2, 0.7, 20000
+    for _ in range(n):
+        dx, dy = rotate(theta, v_ox, v_oy)
+        x, y, theta = x + dx * h / n, y + dy * h / n, theta + w * h / n
+    assert (exact.x, exact.y, exact.theta) == pytest.approx((x, y, theta), abs=1e-4)

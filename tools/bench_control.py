@@ -15,28 +15,14 @@ from collections.abc import Callable
 
 from vtrack import paths
 from vtrack.controllers import Controller, VirtualRobotController
-from vtrack.geometry import Pose2D, rotate
+from vtrack.geometry import Pose2D
 from vtrack.kanayama import DEFAULT_GAINS, kanayama
-from vtrack.kinematics import VirtualRobot
+from vtrack.kinematics import VirtualRobot, advance_pose
 from vtrack.pure_pursuit import RegulatedPurePursuit
 from vtrack.virtual_trajectory import virtual_target
 
 PERIOD = 0.01
 PLANT = VirtualRobot(0.04, 0.01, 0.40)
-
-
-def plant_step(pose: Pose2D, right: float, left: float) -> Pose2D:
-    """Exact zero-order-hold motion of a body driven as the virtual robot PLANT (see the control tests)."""
-    v, w = 0.5 * (right + left), (right - left) / PLANT.tread
-    ox, oy = rotate(pose.theta, PLANT.x, PLANT.y)
-    x, y, theta = pose.x + ox, pose.y + oy, pose.theta + w * PERIOD
-    if abs(w) > 1e-12:
-        x += v / w * (math.sin(theta) - math.sin(pose.theta))
-        y -= v / w * (math.cos(theta) - math.cos(pose.theta))
-    else:
-        x, y = x + v * PERIOD * math.cos(pose.theta), y + v * PERIOD * math.sin(pose.theta)
-    ox, oy = rotate(theta, PLANT.x, PLANT.y)
-    return Pose2D(x - ox, y - oy, theta)
 
 
 def time_controller(controller: Controller, cycles: int) -> list[float]:
@@ -56,7 +42,7 @@ def time_controller(controller: Controller, cycles: int) -> list[float]:
             samples.append((clock() - start) / 1000.0)
             if out.finished:
                 break
-            pose = plant_step(pose, out.command.right, out.command.left)
+            pose = advance_pose(pose, PLANT, out.command.right, out.command.left, PERIOD)
             n += 1
     return samples
 

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.geometry import Pose2D, rotate
 
 
 class UnobservableError(VtrackError):
@@ -118,3 +119,20 @@ def saturate_belts(v_r: float, v_l: float, limit: float) -> tuple[float, float, 
         return v_r, v_l, False
     scale = limit / peak
     return v_r * scale, v_l * scale, True
+
+
+def advance_pose(pose: Pose2D, robot: VirtualRobot, v_r: float, v_l: float, h: float) -> Pose2D:
+    """The vehicle-centre pose after `h` seconds of belts held at (v_r, v_l) on a body that moves as
+    the fixed virtual robot `robot` (paper Eq. 5): its centre O' runs an exact arc, so no integration
+    error enters (zero-order hold, as a controller's commands are)."""
+    v, w = robot_speeds(v_r, v_l, robot.tread)
+    ox, oy = rotate(pose.theta, robot.x, robot.y)
+    x, y, theta = pose.x + ox, pose.y + oy, pose.theta + w * h
+    if abs(w) > 1e-12:
+        x += v / w * (math.sin(theta) - math.sin(pose.theta))
+        y -= v / w * (math.cos(theta) - math.cos(pose.theta))
+    else:
+        x += v * h * math.cos(pose.theta)
+        y += v * h * math.sin(pose.theta)
+    ox, oy = rotate(theta, robot.x, robot.y)
+    return Pose2D(x - ox, y - oy, theta)
