@@ -31,10 +31,12 @@ demo: $(STAMP) $(FW_LIB)
 
 test: $(STAMP) $(FW_LIB)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 bench: $(STAMP) $(FW_LIB)
 	$(BIN)/vtrack bench

@@ -35,7 +35,6 @@ import numpy as np
 from bridge.belt_program import BeltRun
 from bridge.bus_watch import SenderWatch
 from bridge.config import BridgeConfig
-from bridge.records import CycleRecord, DesiredPath, Event
 from bridge.scheduler import IDLE_STATS, LoopStats
 from bridge.sensor_gaps import GapMonitor
 from firmware_protocol.codec import (
@@ -62,6 +61,7 @@ from firmware_protocol.messages import (
     TrackPositions,
     TrackSpeeds,
 )
+from recording.records import CycleRecord, DesiredPath, Event
 from vtrack.belts import BeltLimits, BeltProgram
 from vtrack.errors import VtrackError
 from vtrack.estimation import Estimate, EstimatorConfig, StateEstimator

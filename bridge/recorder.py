@@ -2,7 +2,7 @@
 
 The loop only appends to a queue (well under a microsecond's worth of work, never blocking); the thread
 turns batches of cycle records into columns (`send_columns`), logs events and desired paths, and
-flushes. How it looks in the viewer (layout, colours, the map's static scene): bridge/recording_view.py.
+flushes. How it looks in the viewer (layout, colours, the map's static scene): recording/view.py.
 When the file sink fails (disk full, file too large, I/O error) recording stops with one warning and
 everything after is dropped: control goes on.
 """
@@ -18,13 +18,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import rerun as rr
 
-from bridge.recording_layout import APPLICATION_ID, strips_column
-from bridge.recording_view import (
+from firmware_protocol.messages import BridgeState
+from recording.layout import APPLICATION_ID, strips_column
+from recording.records import CycleRecord, DesiredPath, Event, GroundRegion
+from recording.truth import TruthColumns, TruthSample
+from recording.view import (
     DESIRED_Z,
     TIMELINE,
     VEHICLE_Z,
@@ -33,13 +36,8 @@ from bridge.recording_view import (
     log_static_scene,
     path_bounds,
 )
-from bridge.records import CycleRecord, DesiredPath, Event, GroundRegion
-from firmware_protocol.messages import BridgeState
 from vtrack.geometry import path_segments, unwrap_from
 from vtrack.vehicle import VehicleParams
-
-if TYPE_CHECKING:  # the simulator's truth reaches the recorder in lockstep runs only: no sim needed
-    from sim.truth import TruthColumns, TruthSample
 
 log = logging.getLogger(__name__)
 
@@ -324,8 +322,6 @@ class Recorder:
         columns = self._columns(batch) if batch else []
         if truth:
             if self._truth_columns is None:
-                from sim.truth import TruthColumns  # a simulator runs in this process
-
                 self._truth_columns = TruthColumns()
             t = np.fromiter((s.t for s in truth), float, len(truth))
             for entity, rows, column in self._truth_columns(truth):

@@ -1,6 +1,6 @@
 """`vtrack bench`: the tracking benchmark, scenarios x controllers x seeds in lockstep; `--perf` for speed.
 
-Every run joins the simulator and the real vehicle-service loop (bridge/lockstep.py). The "fixed"
+Every run joins the simulator and the real vehicle-service loop (harness/lockstep.py). The "fixed"
 controller's constants come from a calibration run on concrete, done once per bench and printed.
 Runs spread over spawned worker processes; each is deterministic under its seed, so the figures do
 not depend on the number of workers. Exit status: 0 when the bench ran (failed runs are results, in
@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from vtrack.cli.errors import EXIT_REFUSED, CliError
+from harness.errors import EXIT_REFUSED, CliError
 
 if TYPE_CHECKING:
-    from vtrack.cli.benchrun import RunOutcome
+    from harness.benchrun import RunOutcome
 
 DEFAULT_SEEDS = 5
 
@@ -89,7 +89,7 @@ def _names(given: list[str] | None, valid: tuple[str, ...], what: str,
 def run(args: argparse.Namespace) -> int:
     """Run the bench (or the performance figures with --perf) and print the results."""
     if args.perf:
-        from vtrack.cli.benchperf import run_perf
+        from harness.benchperf import run_perf
 
         return run_perf()
     from sim.scenarios import BENCH_SCENARIOS, SCENARIO_NAMES
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     controllers = _names(args.controllers, STRATEGY_NAMES, "controller")
     if args.suite is not None:
-        from vtrack.cli.suite import run_suite
+        from harness.suite import run_suite
 
         return run_suite(args, controllers)
     scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenario", BENCH_SCENARIOS)
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
         raise CliError(f"--max-time must be > 0 seconds, got {args.max_time}", EXIT_REFUSED)
     if args.plot is not None:
-        from vtrack.cli.benchreport import require_matplotlib
+        from harness.benchreport import require_matplotlib
 
         require_matplotlib()  # before the runs, not after
     full_grid = (set(scenarios) >= set(BENCH_SCENARIOS) and set(controllers) == set(STRATEGY_NAMES)
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_grid(scenarios: list[str], controllers: list[str], seeds: int, workers: int,
               max_time: float | None, *, trace: bool) -> tuple[list[RunOutcome], dict[str, Any] | None]:
     """All runs (in grid order) and the calibration's figures (None without the fixed controller)."""
-    from vtrack.cli.benchrun import (
+    from harness.benchrun import (
         CALIBRATION_SEED,
         Pool,
         RunOutcome,
@@ -177,7 +177,7 @@ def _run_grid(scenarios: list[str], controllers: list[str], seeds: int, workers:
 
 def _report(outcomes: list[RunOutcome], fixed: dict[str, Any] | None, scenarios: list[str],
             controllers: list[str], args: argparse.Namespace, wall: float, full_grid: bool) -> None:
-    from vtrack.cli.benchreport import markdown_table, target_checks, targets_markdown, write_json
+    from harness.benchreport import markdown_table, target_checks, targets_markdown, write_json
 
     records = [o.record for o in outcomes]
     sim_time = sum(r["sim_time_s"] or 0.0 for r in records)
@@ -203,8 +203,8 @@ def _report(outcomes: list[RunOutcome], fixed: dict[str, Any] | None, scenarios:
 
 
 def _plot(path: Path, outcomes: list[RunOutcome], scenarios: list[str], seeds: int) -> None:
+    from harness.benchreport import plot_paths
     from sim.scenarios import scenario
-    from vtrack.cli.benchreport import plot_paths
 
     desired = {}
     for name in scenarios:

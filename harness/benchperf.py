@@ -128,9 +128,9 @@ class _StepSplit:
 def _lockstep_run(transport: str = "virtual", instrument: str | None = None) -> tuple[Any, Any]:
     """The demo scenario in lockstep: (result, timings), timings being the loop's _Phases
     (instrument="phases"), the step's _StepSplit (instrument="split") or None."""
-    from bridge.lockstep import Lockstep
+    from harness.benchrun import READY_TIMEOUT_S, wait_and_upload
+    from harness.lockstep import Lockstep
     from sim.scenarios import scenario
-    from vtrack.cli.benchrun import READY_TIMEOUT_S, wait_and_upload
     from vtrack.payload import trajectory_to_payload
 
     sc = scenario(PERF_SCENARIO)

@@ -20,17 +20,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from harness.benchreport import Trace
 from sim.scenarios import CALIBRATION, Scenario, scenario
-from vtrack.cli.benchreport import Trace
 from vtrack.errors import VtrackError
 from vtrack.kinematics import Motion, VirtualRobot
 from vtrack.metrics import path_errors
 from vtrack.trajectory import Trajectory
 
 if TYPE_CHECKING:
-    from bridge.lockstep import Lockstep, LockstepResult
     from bridge.recorder import Recorder
-    from vtrack.cli.conditions import Condition
+    from harness.conditions import Condition
+    from harness.lockstep import Lockstep, LockstepResult
     from vtrack.prediction import PredictorConfig
     from vtrack.vehicle import VehicleParams
 
@@ -130,7 +130,7 @@ def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
     `progress(t, fraction)` is called about ten times per simulated second; `pace(t)` likewise (the
     demo's --realtime sleeps in it). Raises VtrackError when the run cannot start.
     """
-    from bridge.lockstep import Lockstep
+    from harness.lockstep import Lockstep
     from vtrack.payload import trajectory_to_payload
 
     sc = _scenario(spec.scenario)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from vtrack.cli.errors import EXIT_REFUSED, CliError
+from harness.errors import EXIT_REFUSED, CliError
 
 DEFAULT_LOG_DIR = Path("runs")
 VIEWER_PORT = 9876  # rerun's default gRPC port
@@ -121,8 +121,8 @@ def _demo(args: argparse.Namespace) -> int:
 
     from bridge.config import default_config
     from bridge.recorder import Recorder, recording_path
+    from harness.benchrun import RunSpec, calibrate, record_of, run_lockstep
     from sim.scenarios import scenario
-    from vtrack.cli.benchrun import RunSpec, calibrate, record_of, run_lockstep
 
     started = time.perf_counter()
     sc = scenario(args.scenario)
@@ -137,7 +137,7 @@ def _demo(args: argparse.Namespace) -> int:
     if args.viewer:
         import rerun as rr
 
-        from vtrack.cli.review import rerun_binary
+        from harness.viewer import rerun_binary
 
         rr.spawn(port=VIEWER_PORT, connect=False, executable_path=rerun_binary(),
                  recording=rr.RecordingStream("vtrack-viewer"))  # spawn only: no data goes through it

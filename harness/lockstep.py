@@ -27,8 +27,8 @@ import numpy as np
 from bridge.config import BridgeConfig, default_config
 from bridge.loop import ControlLoop
 from bridge.recorder import Recorder
-from bridge.records import CycleRecord, Event, GroundRegion
 from firmware_protocol.messages import BridgeState
+from recording.records import CycleRecord, Event, GroundRegion
 from sim.simulator import SimConfig, Simulator
 from vtrack.errors import VtrackError
 from vtrack.kinematics import VirtualRobot

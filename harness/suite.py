@@ -1,7 +1,7 @@
 """`vtrack bench --suite robust`: the robustness suite, a designed sample of conditions x controllers x seeds.
 
 Every run is a lockstep run of the simulator and the real vehicle-service loop (as the default bench's),
-under one condition of `vtrack.cli.conditions.robust_design`. Per controller the suite reports the median
+under one condition of `harness.conditions.robust_design`. Per controller the suite reports the median
 and the worst, over the conditions, of its RMS error relative to the oracle's and to ekf-icr's in the
 same condition (each the mean over the seeds), and, for every parameter source, the RMS errors of x_o',
 y_o' and T' against the simulator's true instantaneous virtual robot; "eq6" is raw paper Eq. 6 on the
@@ -25,10 +25,10 @@ from typing import Any
 
 from tqdm import tqdm
 
-from vtrack.cli.benchreport import TargetCheck, targets_markdown, write_json
-from vtrack.cli.benchrun import CALIBRATION_SEED, Pool, RunOutcome, RunSpec, calibrate, failed_record, run_one
-from vtrack.cli.conditions import Condition, calibration_condition, robust_design
-from vtrack.cli.errors import EXIT_REFUSED, CliError
+from harness.benchreport import TargetCheck, targets_markdown, write_json
+from harness.benchrun import CALIBRATION_SEED, Pool, RunOutcome, RunSpec, calibrate, failed_record, run_one
+from harness.conditions import Condition, calibration_condition, robust_design
+from harness.errors import EXIT_REFUSED, CliError
 
 SUITES = ("robust",)
 DEFAULT_SEEDS = 3
@@ -110,7 +110,7 @@ def run_suite(args: argparse.Namespace, controllers: list[str]) -> int:
 def predictor_changes(items: Sequence[str] | None) -> tuple[tuple[str, Any], ...]:
     """--predictor FIELD=VALUE items as (field, value) pairs (values are JSON: numbers, true, false),
     checked by building the configuration."""
-    from vtrack.cli.benchrun import predictor_config
+    from harness.benchrun import predictor_config
     from vtrack.errors import VtrackError
     from vtrack.prediction import PredictorConfig
     from vtrack.vehicle import DEFAULT_VEHICLE

@@ -16,8 +16,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from bridge.recording_layout import TIMELINE
-from bridge.records import GroundRegion
+from recording.layout import TIMELINE
+from recording.records import GroundRegion
 from vtrack.vehicle import VehicleParams
 
 Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (m, world frame)

@@ -24,10 +24,7 @@ Frames that are not MotorCommands are ignored by the core; undecodable ones are 
 from __future__ import annotations
 
 import ctypes
-import functools
-import logging
 import math
-import os
 from collections import Counter
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple, Protocol
@@ -64,8 +61,6 @@ from firmware_protocol.messages import (
 from sim.errors import SimConfigError
 from vtrack.errors import require_positive
 from vtrack.vehicle import VehicleParams
-
-log = logging.getLogger(__name__)
 
 MOTOR_COMMAND_ID = MESSAGE_IDS[MotorCommand]
 _ESTOP_BIT = int(CrawlerFault.ESTOP_BUTTON)
@@ -492,42 +487,3 @@ class Firmware:
     def drive_command(self) -> DriveCommand:
         """Targets for the drives in the current state."""
         return self.core.drive_target()
-
-
-# --- choosing the core --------------------------------------------------------------------------------------
-
-FIRMWARE_CHOICES = ("auto", "c", "python")
-FIRMWARE_ENV = "VTRACK_FIRMWARE"  # what "auto" means in this process: c, python or auto (the default)
-
-
-def open_firmware(choice: str, vehicle: VehicleParams, params: FirmwareParams) -> Firmware:
-    """The firmware with the chosen core: "c", "python", or "auto" ($VTRACK_FIRMWARE, else the C core when
-    its library is built and the Python reference otherwise, saying why in the log)."""
-    config = CoreConfig.of(vehicle, params)
-    if _resolve(os.environ.get(FIRMWARE_ENV, "auto") if choice == "auto" else choice) == "python":
-        return Firmware(ReferenceCore(config), "python")
-    from sim.firmware_c import CCore
-
-    return Firmware(CCore(config), "c")
-
-
-@functools.cache
-def _resolve(requested: str) -> str:
-    """"c" or "python" for a request (logged once per process and request)."""
-    from sim.firmware_c import FirmwareLibraryError, library_path, load
-
-    if requested not in FIRMWARE_CHOICES:
-        raise SimConfigError(f"firmware must be one of {', '.join(FIRMWARE_CHOICES)}, got {requested!r} "
-                             f"(argument or ${FIRMWARE_ENV})")
-    if requested == "python":
-        log.info("firmware: the Python reference core (sim/firmware.py), as requested")
-        return "python"
-    try:
-        load()
-    except FirmwareLibraryError as exc:
-        if requested == "c":
-            raise SimConfigError(f"firmware c: {exc}") from None
-        log.warning("firmware: the Python reference core (sim/firmware.py), because %s", exc)
-        return "python"
-    log.info("firmware: the C core %s", library_path())
-    return "c"

@@ -32,7 +32,8 @@ from sim.battery import Battery
 from sim.drives import DriveParams
 from sim.errors import SimConfigError
 from sim.faults import FAULT_TYPES, Fault, FaultInjector
-from sim.firmware import FIRMWARE_CHOICES, FirmwareParams, SensorInputs, open_firmware
+from sim.firmware import FirmwareParams, SensorInputs
+from sim.firmware_choice import FIRMWARE_CHOICES, open_firmware
 from sim.ground import GroundMap, ground_preset
 from sim.physics import ContactParams, Physics
 from sim.plant_table import DEFAULT_PLANT_TABLE, PLANTS, PlantTable, load_plant_table
@@ -71,7 +72,7 @@ class SimConfig:
     contact: ContactParams = field(default_factory=ContactParams)
     plant: str = "wong"
     plant_table: str | Path | None = None
-    firmware_core: str = "auto"  # "c", "python" or "auto" (sim/firmware.py's open_firmware)
+    firmware_core: str = "auto"  # "c", "python" or "auto" (sim/firmware_choice.py's open_firmware)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "faults", tuple(self.faults))

@@ -1,37 +1,27 @@
 """Ground truth of the simulated crawler: in-process, as a CSV file a test can read while it grows, and
 as rerun entities (in the vehicle service's recording of a lockstep run, or a recording of its own).
 
-The rerun entities (docs/recording.md): `world/path/truth` (LineStrips3D, one segment per sample: the
-true vehicle centre's path, beside the estimate's `world/path/estimate`), Scalars `truth/{x,y,theta}`
-(theta unwrapped), `truth/velocity/{vx,vy,omega}`, `truth/belt/{left,right}`, `truth/virtual/{x,y,tread}`
-(the true instantaneous virtual robot, paper Eq. 6 on the true motion; NaN while |w| < OMEGA_MIN), and a
-TextLog `truth/ground` whenever the ground under the centre changes.
+The rerun entities, and the sample type they are made of, are recording/truth.py's: the vehicle service's
+recorder writes the same ones.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
-from dataclasses import astuple, dataclass
+from dataclasses import astuple
 from pathlib import Path
-from typing import Any, Protocol, TextIO
+from typing import Protocol, TextIO
 
 import numpy as np
 
-from bridge.recording_layout import strips_column
-from vtrack.geometry import path_segments, unwrap_from
+from recording.truth import TruthColumns, TruthSample
 from vtrack.kinematics import virtual_robot
 
 log = logging.getLogger(__name__)
 
 TRUTH_COLUMNS = ("t", "wall", "x", "y", "theta", "vx", "vy", "omega", "v_l", "v_r", "x_o", "y_o", "tread",
                  "ground")
-TRUTH_SCALARS = {"truth/x": "x", "truth/y": "y", "truth/theta": "theta", "truth/velocity/vx": "vx",
-                 "truth/velocity/vy": "vy", "truth/velocity/omega": "omega", "truth/belt/left": "v_l",
-                 "truth/belt/right": "v_r", "truth/virtual/x": "x_o", "truth/virtual/y": "y_o",
-                 "truth/virtual/tread": "tread"}
-"""Scalar entity of each TruthSample field logged to rerun."""
 
 
 OMEGA_MIN = 1e-3
@@ -47,69 +37,12 @@ def true_virtual_robot(vx: float, vy: float, omega: float, v_l: float,
     return robot.x, robot.y, robot.tread
 
 
-@dataclass(frozen=True, slots=True)
-class TruthSample:
-    """True state at simulation time t: world pose of the vehicle centre (theta wrapped to [-pi, pi)),
-    body velocity of the centre, yaw rate, belt speeds, the true instantaneous virtual robot (x_o',
-    y_o', T' by paper Eq. 6; NaN while unobservable) and the ground name under the centre."""
-
-    t: float
-    x: float
-    y: float
-    theta: float
-    vx: float
-    vy: float
-    omega: float
-    v_l: float
-    v_r: float
-    x_o: float
-    y_o: float
-    tread: float
-    ground: str
-
-
 class TruthSink(Protocol):
     """Where `vtrack-sim` writes its truth samples (at TRUTH_EVERY cycles)."""
 
     def write(self, sample: TruthSample, wall: float) -> None: ...
 
     def close(self) -> None: ...
-
-
-class TruthColumns:
-    """Truth samples to rerun column batches, batch after batch: the true path grows by one segment per
-    sample from the batch before, theta is unwrapped across batches, and `truth/ground` has a row where
-    the ground differs from the sample before."""
-
-    def __init__(self) -> None:
-        self._ground: str | None = None
-        self._point: np.ndarray | None = None
-        self._theta: float | None = None
-
-    def __call__(self, samples: Sequence[TruthSample]) -> list[tuple[str, np.ndarray, Any]]:
-        """(entity, indices into `samples`, column batch) for every truth entity; the caller builds the
-        time columns from the indices."""
-        import rerun as rr  # only where truth is recorded: the simulator does not need rerun otherwise
-
-        n = len(samples)
-        every = np.arange(n)
-        xy = np.array([(s.x, s.y) for s in samples], dtype=float).reshape(-1, 2)
-        out: list[tuple[str, np.ndarray, Any]] = [
-            ("world/path/truth", every, strips_column(path_segments(xy, self._point)))]
-        self._point = xy[-1]
-        for entity, name in TRUTH_SCALARS.items():
-            values = np.fromiter((getattr(s, name) for s in samples), float, n)
-            if name == "theta":
-                values = unwrap_from(values, self._theta)
-                self._theta = float(values[-1])
-            out.append((entity, every, rr.Scalars.columns(scalars=values)))
-        grounds = [s.ground for s in samples]
-        changes = [i for i, g in enumerate(grounds) if g != (grounds[i - 1] if i else self._ground)]
-        if changes:
-            text = [grounds[i] for i in changes]
-            out.append(("truth/ground", np.array(changes), rr.TextLog.columns(text=text)))
-        self._ground = grounds[-1]
-        return out
 
 
 class TruthRecording:

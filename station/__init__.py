@@ -1,6 +1,6 @@
-"""The ground station's `vtrack` command: the one part of vtrack that does I/O (zenoh, files, viewers).
+"""The ground station's `vtrack` command (entry point `station.main:main`): zenoh, files, viewers.
 
-One module per subcommand (upload, commands, watch, fleet, review, router; demo and bench with
-issue 6), each exposing `add_parser(subparsers)`; ground.py holds the zenoh client, csvio.py the
-file formats, errors.py the exit codes.
+One module per subcommand (upload, commands, watch, fleet, review, router, doctor, calibrate), each
+exposing `add_parser(subparsers)`; ground.py holds the zenoh client, csvio.py the file formats. demo and
+bench come from harness/, as do the exit codes (harness/errors.py).
 """

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness.errors import EXIT_ERROR, CliError
 
 _COLOURS = {"ccw": "tab:blue", "cw": "tab:orange"}
 

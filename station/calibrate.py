@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_NOT_FINISHED, EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import add_network_options, check_vehicle_id, positive_float
+from harness.errors import EXIT_ERROR, EXIT_NOT_FINISHED, EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
+from station.ground import add_network_options, check_vehicle_id, positive_float
 
 END_MARGIN_S = 30.0  # a phase not FINISHED this long after its duration is given up (and stopped)
 READY_RETRIES = 3
@@ -82,7 +82,7 @@ def _stop(ground: Any, vehicle: str) -> None:
 
 
 def _next(inbox: queue.SimpleQueue[tuple[str, bytes]], timeout: float, what: str) -> dict[str, Any]:
-    from vtrack.cli.ground import decode_json
+    from station.ground import decode_json
 
     try:
         key, payload = inbox.get(timeout=timeout)
@@ -146,8 +146,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from bridge.config import ConfigError, load_config
+    from station.ground import Ground, vehicle_key
     from vtrack.calibration import build_report, plan_calibration, profile_toml
-    from vtrack.cli.ground import Ground, vehicle_key
     from vtrack.errors import VtrackError
 
     vehicle = check_vehicle_id(args.vehicle)
@@ -185,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         _write(args.json, json.dumps(report, indent=2) + "\n")
     if args.plot:
-        from vtrack.cli.calibplot import plot_report
+        from station.calibplot import plot_report
 
         plot_report(report, args.plot)
     print(summary(report))

@@ -6,8 +6,8 @@ import argparse
 import json
 from typing import Any
 
-from vtrack.cli.errors import EXIT_OK, EXIT_REFUSED, CliError
-from vtrack.cli.ground import Ground, add_network_options, check_vehicle_id
+from harness.errors import EXIT_OK, EXIT_REFUSED, CliError
+from station.ground import Ground, add_network_options, check_vehicle_id
 
 COMMANDS = {
     "stop": "stop the vehicle: brake and hold (STOPPED until reset)",

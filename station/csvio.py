@@ -10,7 +10,7 @@ import csv
 import math
 from pathlib import Path
 
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness.errors import EXIT_ERROR, CliError
 
 WAYPOINT_FIELDS = ("x", "y")
 

@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_OK, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import positive_float
+from harness.errors import EXIT_ERROR, EXIT_OK, EXIT_UNREACHABLE, CliError
+from station.ground import positive_float
 
 DEFAULT_DURATION_S = 5.0
 

@@ -6,8 +6,8 @@ import argparse
 import json
 from typing import Any
 
-from vtrack.cli.errors import EXIT_OK, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import Ground, add_network_options
+from harness.errors import EXIT_OK, EXIT_UNREACHABLE, CliError
+from station.ground import Ground, add_network_options
 
 
 def add_parser(subparsers: Any) -> None:

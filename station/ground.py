@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
+from harness.errors import EXIT_ERROR, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_VEHICLE = "crawler1"

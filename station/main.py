@@ -1,7 +1,7 @@
-"""`vtrack`: the ground station's command line (entry point `vtrack.cli.main:main`).
+"""`vtrack`: the ground station's command line (entry point `station.main:main`).
 
 Each subcommand's module registers itself with `add_parser(subparsers)` and sets `func(args) -> int`.
-Errors come out as one line on stderr with the exit code of vtrack.cli.errors, never a traceback.
+Errors come out as one line on stderr with the exit code of harness.errors, never a traceback.
 """
 
 from __future__ import annotations
@@ -12,8 +12,9 @@ from collections.abc import Sequence
 
 import zenoh
 
-from vtrack.cli import bench, calibrate, commands, demo, doctor, fleet, review, router, upload, watch
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness import bench, demo
+from harness.errors import EXIT_ERROR, CliError
+from station import calibrate, commands, doctor, fleet, review, router, upload, watch
 from vtrack.errors import VtrackError
 
 SUBCOMMANDS = (upload, commands, watch, fleet, review, router, demo, bench, doctor, calibrate)

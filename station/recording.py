@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from bridge.recording_layout import APPLICATION_ID, TIMELINE
 from firmware_protocol.messages import BridgeState
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness.errors import EXIT_ERROR, CliError
+from recording.layout import APPLICATION_ID, TIMELINE
 
 PROPERTIES = "/__properties/vtrack"
 # Entities in display units, read back in SI: file entity -> (SI entity, scale to SI).

@@ -18,10 +18,8 @@ A file that ends early (the service killed mid-run) is reviewed up to its last c
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -30,7 +28,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_OK, EXIT_REFUSED, CliError
+from harness.errors import EXIT_OK, EXIT_REFUSED, CliError
+from harness.viewer import rerun_binary
 
 DEFAULT_WEB_PORT = 9090
 DEFAULT_GRPC_PORT = 9876
@@ -56,23 +55,6 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="PORT",
                         help=f"with --web: port of rerun's data server (default {DEFAULT_GRPC_PORT})")
     parser.set_defaults(func=run)
-
-
-def rerun_binary() -> str:
-    """rerun-sdk's viewer binary itself, else a `rerun` on PATH.
-
-    Not the venv's `rerun` script: that is a Python wrapper that would leave the viewer running when
-    it is terminated.
-    """
-    spec = importlib.util.find_spec("rerun_cli")
-    if spec is not None and spec.origin is not None:
-        bundled = Path(spec.origin).with_name("rerun")
-        if bundled.is_file():
-            return str(bundled)
-    found = shutil.which("rerun")
-    if found is None:
-        raise CliError("the rerun viewer is not installed (pip install rerun-sdk==0.41.0)", EXIT_ERROR)
-    return found
 
 
 def web_address(web_port: int, grpc_port: int) -> str:
@@ -112,8 +94,8 @@ def _view(args: argparse.Namespace, path: Path, has_blueprint: bool) -> int:
     with tempfile.TemporaryDirectory(prefix="vtrack-review-") as tmp:
         command.append(str(path))
         if not has_blueprint:
-            from bridge.recording_layout import APPLICATION_ID
-            from bridge.recording_view import blueprint
+            from recording.layout import APPLICATION_ID
+            from recording.view import blueprint
 
             layout = Path(tmp) / "vtrack.rbl"
             blueprint().save(APPLICATION_ID, str(layout))
@@ -140,17 +122,17 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--json goes with --summary")
     path = _recording_path(args)
     if args.png is not None:
-        from vtrack.cli.benchreport import require_matplotlib
+        from harness.benchreport import require_matplotlib
 
         require_matplotlib("--png")  # before reading: say what is missing at once
-    from vtrack.cli.recording import format_summary, read_recording, summarise
+    from station.recording import format_summary, read_recording, summarise
 
     recording = read_recording(path)
     if args.png is None and not args.summary:
         return _view(args, path, recording.has_blueprint)
     summary = summarise(recording)
     if args.png is not None:
-        from vtrack.cli.runreport import write_report
+        from station.runreport import write_report
 
         write_report(args.png, path, recording, summary)
         print(args.png)

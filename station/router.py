@@ -18,8 +18,8 @@ from typing import Any
 
 import zenoh
 
-from vtrack.cli.errors import EXIT_OK, CliError
-from vtrack.cli.ground import DEFAULT_ENDPOINT, endpoints, load_config_file, loopback_config, short_error
+from harness.errors import EXIT_OK, CliError
+from station.ground import DEFAULT_ENDPOINT, endpoints, load_config_file, loopback_config, short_error
 
 
 def add_parser(subparsers: Any) -> None:

@@ -3,7 +3,7 @@
 The paths on the ground map (desired, estimate, truth when recorded, virtual centre O'), the position
 and heading errors over time with the states shaded, the virtual robot over time, and the summary's
 figures in a text box. Drawn with matplotlib (the optional `plot` extra) from what
-vtrack.cli.recording read back; 1760 x 1100 px.
+station.recording read back; 1760 x 1100 px.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from bridge.recording_view import GROUND_COLOURS, PATHS, TREAD_RANGE_CM, VIRTUAL_CENTRE_RANGE_CM
-from vtrack.cli.recording import Recording, RunSummary, Series, format_summary
+from recording.view import GROUND_COLOURS, PATHS, TREAD_RANGE_CM, VIRTUAL_CENTRE_RANGE_CM
+from station.recording import Recording, RunSummary, Series, format_summary
 
 SIZE_IN, DPI = (16.0, 10.0), 110
 STATE_COLOURS = {"IDLE": "#d9d9d9", "TRACKING": "#cfe8cf", "FINISHED": "#cfdcf0", "STOPPED": "#f3e3c3",

@@ -28,9 +28,9 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from vtrack.cli.csvio import read_text, read_trajectory_csv, read_waypoints_csv
-from vtrack.cli.errors import EXIT_ERROR, EXIT_NOT_FINISHED, EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import (
+from harness.errors import EXIT_ERROR, EXIT_NOT_FINISHED, EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, CliError
+from station.csvio import read_text, read_trajectory_csv, read_waypoints_csv
+from station.ground import (
     Ground,
     add_network_options,
     check_vehicle_id,

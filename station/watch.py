@@ -14,8 +14,8 @@ import sys
 import time
 from typing import Any, TextIO
 
-from vtrack.cli.errors import EXIT_OK, EXIT_UNREACHABLE, CliError
-from vtrack.cli.ground import (
+from harness.errors import EXIT_OK, EXIT_UNREACHABLE, CliError
+from station.ground import (
     Ground,
     add_network_options,
     check_vehicle_id,

@@ -12,9 +12,9 @@ import sys
 import pytest
 
 from firmware_protocol.busload import bus_load
-from vtrack.cli.benchreport import markdown_table, plot_paths, summary, target_checks, targets_markdown
-from vtrack.cli.benchrun import RunSpec, run_one
-from vtrack.cli.main import main
+from harness.benchreport import markdown_table, plot_paths, summary, target_checks, targets_markdown
+from harness.benchrun import RunSpec, run_one
+from station.main import main
 from vtrack.errors import VtrackError
 
 TINY = ["bench", "--scenarios", "slope", "--controllers", "naive", "predicted", "--seeds", "1",

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from bridge.config import default_config
-from bridge.lockstep import Lockstep
 from bridge.loop import ControlLoop
 from bridge.recorder import Recorder
+from harness.lockstep import Lockstep
 from sim.faults import EStop, Silence
 from sim.simulator import SimConfig
+from station.recording import read_recording
 from vtrack.belts import BeltLimits, BeltProgram, belt_program_to_payload, parse_belt_program
-from vtrack.cli.recording import read_recording
 
 CONCRETE = SimConfig(ground="concrete", seed=3)
 LIMITS = BeltLimits(max_speed=1.0, max_accel=2.0, max_samples=1000)

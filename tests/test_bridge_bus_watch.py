@@ -13,7 +13,7 @@ from bridge.config import default_config
 from bridge.loop import NO_CRAWLER_S, ControlLoop
 from sim.faults import Corrupt
 from sim.simulator import SimConfig, Simulator
-from vtrack.cli.commands import format_status
+from station.commands import format_status
 
 PERIOD = default_config().period_s
 

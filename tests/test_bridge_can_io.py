@@ -14,7 +14,7 @@ import pytest
 
 from bridge.can_io import CanIO, CanLog, CanOpenError, open_bus
 from bridge.config import default_config
-from bridge.testbench import GROUP, free_udp_port
+from harness.testbench import GROUP, free_udp_port
 
 
 def _wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:

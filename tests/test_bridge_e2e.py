@@ -19,7 +19,7 @@ import pytest
 import zenoh
 from rerun.chunk import RrdReader
 
-from bridge.testbench import GROUP, TOLERANT_SENSORS_TOML, Bench, truth_errors, zenoh_test_config
+from harness.testbench import GROUP, TOLERANT_SENSORS_TOML, Bench, truth_errors, zenoh_test_config
 from vtrack.paths import figure_eight, line
 from vtrack.payload import trajectory_to_payload
 
@@ -252,7 +252,7 @@ def test_ground_station_commands_started_on_the_vehicle_computer_do_not_fault_it
         assert bench.command("stop")["accepted"]
         bench.wait_status(lambda s: s["state"] == "STOPPED", 10.0, after=before)
         endpoint = f"tcp/127.0.0.1:{bench.zenoh_port}"
-        argv = [sys.executable, "-m", "vtrack.cli.main", "status", "--vehicle", "crawler1",
+        argv = [sys.executable, "-m", "station.main", "status", "--vehicle", "crawler1",
                 "--connect", endpoint]
         commands = [subprocess.Popen(argv, cwd=bench.workdir, env=bench.env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True) for _ in range(4)]

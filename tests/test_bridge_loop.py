@@ -14,7 +14,6 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bridge.config import default_config
-from bridge.lockstep import Lockstep
 from bridge.loop import ControlLoop, parse_json_yielding
 from bridge.recorder import Recorder
 from firmware_protocol.codec import decode_frame
@@ -28,9 +27,10 @@ from firmware_protocol.messages import (
     OdomVelocity,
     TrackSpeeds,
 )
+from harness.lockstep import Lockstep
 from sim.faults import Corrupt, EStop, RandomFrames, Silence
 from sim.simulator import SimConfig, Simulator
-from vtrack.cli.recording import read_recording, summarise
+from station.recording import read_recording, summarise
 from vtrack.paths import circle, figure_eight, line
 from vtrack.payload import trajectory_to_payload
 

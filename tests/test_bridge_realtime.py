@@ -15,7 +15,7 @@ import pytest
 from bridge.config import ConfigError, load_config
 from bridge.realtime import SlackCollector
 from bridge.sensor_gaps import slower_than_firmware
-from bridge.testbench import TOLERANT_SENSORS_TOML
+from harness.testbench import TOLERANT_SENSORS_TOML
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

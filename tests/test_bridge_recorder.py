@@ -16,7 +16,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bridge.recorder import Recorder, recording_path
-from bridge.records import CycleRecord, DesiredPath, Event, GroundRegion
+from recording.records import CycleRecord, DesiredPath, Event, GroundRegion
 
 ROOT = Path(__file__).resolve().parents[1]
 

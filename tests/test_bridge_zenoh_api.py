@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import DEFAULT_LISTEN, ZenohApi, ZenohConfigError, default_config, load_config
+from harness.testbench import free_tcp_port, zenoh_test_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

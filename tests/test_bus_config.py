@@ -18,8 +18,8 @@ import pytest
 
 from bridge.can_io import CanOpenError, open_bus
 from bridge.config import default_config
-from bridge.testbench import GROUP, ROOT, free_udp_port, udp_can_env
 from firmware_protocol.bus_config import BusConfigError, check_bus_config, interface_options
+from harness.testbench import GROUP, ROOT, free_udp_port, udp_can_env
 
 UDP = {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": GROUP}
 

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 from bridge.config import default_config, load_config
-from bridge.lockstep import Lockstep
-from bridge.testbench import Bench
+from harness.lockstep import Lockstep
+from harness.testbench import Bench
 from sim.drives import DriveParams
 from sim.sensors import SensorNoise
 from sim.simulator import SimConfig
+from station.main import main
 from vtrack.calibration import PhaseData, Plan, build_report, plan_calibration, profile_toml
-from vtrack.cli.main import main
 from vtrack.paths import figure_eight
 from vtrack.payload import trajectory_to_payload
 from vtrack.vehicle import DEFAULT_VEHICLE

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vtrack.cli.csvio import read_trajectory_csv, read_waypoints_csv
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness.errors import EXIT_ERROR, CliError
+from station.csvio import read_trajectory_csv, read_waypoints_csv
 
 GOOD = "t,x,y,theta,v,omega\n0,0,0,0,0.2,0\n0.5,0.1,0,0,0.2,0\n"
 

@@ -8,11 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bridge.testbench import ROOT, Bench, free_udp_port, udp_can_env
+from harness.testbench import ROOT, Bench, free_udp_port, udp_can_env
 
 
 def doctor(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vtrack.cli.main", "doctor", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "station.main", "doctor", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
 
 

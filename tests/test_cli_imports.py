@@ -13,13 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from bridge.testbench import ROOT, free_tcp_port
+from harness.testbench import ROOT, free_tcp_port
 
 HEAVY = ("scipy", "filterpy", "numba", "rerun", "matplotlib")
 
 PROBE = """
 import contextlib, io, json, sys
-from vtrack.cli.main import build_parser, main
+from station.main import build_parser, main
 build_parser()
 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
     try:
@@ -66,8 +66,8 @@ def test_upload_to_an_unreachable_vehicle_says_so_before_its_local_check_imports
 
 
 def test_the_recording_reader_needs_neither_rerun_at_import_nor_the_services_packages() -> None:
-    """It shares the recording's names with the service through bridge.recording_layout only."""
-    probe = ("import json, sys, vtrack.cli.recording; "
+    """It shares the recording's names with the service through recording.layout only."""
+    probe = ("import json, sys, station.recording; "
              "print(json.dumps(sorted({name.split('.')[0] for name in sys.modules})))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, check=True)

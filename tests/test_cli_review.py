@@ -25,11 +25,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bridge.recorder import Recorder
-from bridge.records import CycleRecord, DesiredPath, Event
-from bridge.testbench import free_tcp_port
-from sim.truth import TruthRecording, TruthSample
-from vtrack.cli.benchrun import RunSpec, run_lockstep
-from vtrack.cli.main import main
+from harness.benchrun import RunSpec, run_lockstep
+from harness.testbench import free_tcp_port
+from recording.records import CycleRecord, DesiredPath, Event
+from recording.truth import TruthSample
+from sim.truth import TruthRecording
+from station.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 T = np.round(np.arange(0.0, 10.0, 0.01), 2)  # vehicle time (s), 100 Hz
@@ -330,7 +331,7 @@ def test_a_service_killed_mid_run_leaves_a_recording_that_is_reviewed(
         import sys, time
         sys.path.insert(0, {str(ROOT)!r})
         from bridge.recorder import Recorder
-        from bridge.records import Event
+        from recording.records import Event
         recorder = Recorder({str(path)!r}, vehicle_id="crawler9", strategy="predicted", batch_s=0.05)
         recorder.event(Event(0.0, "INFO", "started", "command"))
         sys.path.insert(0, {str(Path(__file__).parent)!r})
@@ -444,7 +445,7 @@ def test_png_without_matplotlib_says_how_to_install_it(
 def test_review_module_loads_no_heavy_package() -> None:
     """`vtrack review`'s module is imported for every `vtrack` command: numpy, pyarrow, rerun and
     matplotlib only load when a review reads a recording."""
-    code = ("import sys, vtrack.cli.review; "
+    code = ("import sys, station.review; "
             "print(sorted(m for m in ('numpy', 'pyarrow', 'rerun', 'matplotlib') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert done.stdout.strip() == "[]", done.stderr
@@ -459,7 +460,7 @@ def test_web_serves_rerun_viewer_on_localhost(tmp_path: Path, with_blueprint: bo
         [
             sys.executable,
             "-m",
-            "vtrack.cli.main",
+            "station.main",
             "review",
             str(path),
             "--web",

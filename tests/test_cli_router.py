@@ -12,9 +12,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import ZenohApi
-from vtrack.cli.main import main
+from harness.testbench import free_tcp_port, zenoh_test_config
+from station.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def start_router(*argv: str) -> subprocess.Popen[str]:
     """`vtrack router ...`, returned once it says where it listens."""
     child = subprocess.Popen(
-        [sys.executable, "-m", "vtrack.cli.main", "router", *argv],
+        [sys.executable, "-m", "station.main", "router", *argv],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -92,7 +92,7 @@ def test_vehicles_and_commands_meet_through_the_router(
 def test_it_says_where_it_listens() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     child = subprocess.Popen(
-        [sys.executable, "-m", "vtrack.cli.main", "router", "--listen", endpoint],
+        [sys.executable, "-m", "station.main", "router", "--listen", endpoint],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

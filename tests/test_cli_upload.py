@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_REFUSED, CliError
-from vtrack.cli.main import build_parser, main
-from vtrack.cli.upload import Outcome, RunFollower, build_payload, check_locally, describe
+from harness.errors import EXIT_ERROR, EXIT_REFUSED, CliError
+from station.main import build_parser, main
+from station.upload import Outcome, RunFollower, build_payload, check_locally, describe
 from vtrack.paths import figure_eight
 from vtrack.payload import trajectory_to_payload
 

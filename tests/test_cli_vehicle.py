@@ -3,7 +3,7 @@
 Two vehicles (crawler1, crawler2) join a zenoh router as clients, each through the bridge's real zenoh
 interface (bridge.zenoh_api.ZenohApi); behind it, a scripted vehicle answers uploads and commands and
 publishes telemetry at 20 Hz, playing a short run after an accepted upload. The commands run in this
-process through vtrack.cli.main.main and connect to the router like a ground station.
+process through station.main.main and connect to the router like a ground station.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from bridge.testbench import free_tcp_port, zenoh_test_config
 from bridge.zenoh_api import ZenohApi
-from vtrack.cli.main import main
+from harness.testbench import free_tcp_port, zenoh_test_config
+from station.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 LINE = "t,x,y,theta,v,omega\n0,0,0,0,0.2,0\n0.5,0.1,0,0,0.2,0\n1.0,0.2,0,0,0.2,0\n"
@@ -403,7 +403,7 @@ def test_watch_redraws_in_place_on_a_terminal(
     router: str, vehicles: dict[str, ScriptedVehicle], tmp_path: Path
 ) -> None:
     session = f"vtrack-watch-{free_tcp_port()}"
-    command = f"{sys.executable} -m vtrack.cli.main watch --vehicle crawler1 --connect {router} --rate 20"
+    command = f"{sys.executable} -m station.main watch --vehicle crawler1 --connect {router} --rate 20"
     subprocess.run(
         ["tmux", "new-session", "-d", "-s", session, "-x", "120", "-y", "30", "-c", str(ROOT), command],
         check=True,

@@ -17,8 +17,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from bridge.testbench import free_tcp_port, zenoh_test_config
-from vtrack.cli.main import main
+from harness.testbench import free_tcp_port, zenoh_test_config
+from station.main import main
 
 VEHICLE = "crawler7"
 LINE = "t,x,y,theta,v,omega\n0,0,0,0,0.2,0\n0.5,0.1,0,0,0.2,0\n1.0,0.2,0,0,0.2,0\n"

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from vtrack.cli.main import main
+from station.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _vtrack(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "vtrack.cli.main", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "station.main", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=120, check=False)
 
 

@@ -26,9 +26,9 @@ from typing import Any
 
 import pytest
 
-from bridge.testbench import TOLERANT_SENSORS_TOML, free_tcp_port, free_udp_port, realtime_process
-from vtrack.cli.ground import Ground, client_config
-from vtrack.cli.main import main
+from harness.testbench import TOLERANT_SENSORS_TOML, free_tcp_port, free_udp_port, realtime_process
+from station.ground import Ground, client_config
+from station.main import main
 from vtrack.paths import line
 from vtrack.payload import trajectory_to_payload
 
@@ -67,7 +67,7 @@ class Fleet:
 
     def start(self) -> None:
         self.router = subprocess.Popen(
-            [sys.executable, "-m", "vtrack.cli.main", "router", "--listen", self.endpoint],
+            [sys.executable, "-m", "station.main", "router", "--listen", self.endpoint],
             cwd=ROOT,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -187,7 +187,7 @@ def test_three_crawlers_finish_their_own_trajectories(
                 [
                     sys.executable,
                     "-m",
-                    "vtrack.cli.main",
+                    "station.main",
                     "upload",
                     str(path),
                     "--vehicle",

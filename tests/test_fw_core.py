@@ -17,7 +17,7 @@ import pytest
 
 from firmware_protocol.codec import MESSAGE_IDS, FrameError, crc8_sae_j1850, decode, encode
 from firmware_protocol.messages import CrawlerFault, ImuGyro, Mode, MotorCommand, OdomPose, TrackSpeeds
-from sim import firmware as fwmod
+from sim import firmware_choice as choice
 from sim.faults import EStop, MotorFault
 from sim.firmware import CoreConfig, FirmwareCore, FirmwareParams, ReferenceCore, SensorInputs
 from sim.sensors import SensorNoise
@@ -264,19 +264,19 @@ def test_auto_falls_back_to_python_saying_why(monkeypatch: pytest.MonkeyPatch, t
     from sim import firmware_c
 
     monkeypatch.setenv(firmware_c.LIBRARY_ENV, str(tmp_path / "missing.so"))
-    monkeypatch.delenv(fwmod.FIRMWARE_ENV, raising=False)
+    monkeypatch.delenv(choice.FIRMWARE_ENV, raising=False)
     firmware_c.load.cache_clear()
-    fwmod._resolve.cache_clear()
+    choice._resolve.cache_clear()
     try:
-        with caplog.at_level(logging.INFO, logger="sim.firmware"):
-            firmware = fwmod.open_firmware("auto", DEFAULT_VEHICLE, FirmwareParams())
+        with caplog.at_level(logging.INFO, logger="sim.firmware_choice"):
+            firmware = choice.open_firmware("auto", DEFAULT_VEHICLE, FirmwareParams())
         assert firmware.name == "python"
         assert "Python reference core" in caplog.text and "missing.so is not built" in caplog.text
-        with pytest.raises(fwmod.SimConfigError, match=r"firmware c: .*missing\.so is not built"):
-            fwmod.open_firmware("c", DEFAULT_VEHICLE, FirmwareParams())
+        with pytest.raises(choice.SimConfigError, match=r"firmware c: .*missing\.so is not built"):
+            choice.open_firmware("c", DEFAULT_VEHICLE, FirmwareParams())
     finally:
         firmware_c.load.cache_clear()
-        fwmod._resolve.cache_clear()
+        choice._resolve.cache_clear()
 
 
 def test_linux_socketcan_runner_compiles(tmp_path: Path) -> None:

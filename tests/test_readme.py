@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.testbench import ROOT, free_udp_port
+from harness.testbench import ROOT, free_udp_port
 
 pytestmark = pytest.mark.slow
 

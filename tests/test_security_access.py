@@ -23,9 +23,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from bridge.testbench import free_tcp_port
 from bridge.zenoh_api import ZenohApi
-from vtrack.cli.main import main
+from harness.testbench import free_tcp_port
+from station.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -100,7 +100,7 @@ def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
     (tmp / "zenoh-users.txt").write_text("".join(f"{user}:{pw}\n" for user, pw in PASSWORDS.items()))
     router_config = deploy_config(tmp, "router", net.port, tls=net.tls)
     router = subprocess.Popen(
-        [sys.executable, "-m", "vtrack.cli.main", "router", "--zenoh-config", str(router_config)],
+        [sys.executable, "-m", "station.main", "router", "--zenoh-config", str(router_config)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

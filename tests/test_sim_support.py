@@ -11,8 +11,8 @@ import pytest
 
 from firmware_protocol.codec import Sequencer, encode_frame
 from firmware_protocol.messages import Mode, MotorCommand
+from recording.truth import TRUTH_SCALARS, TruthColumns, TruthSample
 from sim.simulator import SimConfig, Simulator
-from sim.truth import TRUTH_SCALARS, TruthColumns, TruthSample
 
 
 class Driver:

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from bridge.config import load_config
-from bridge.lockstep import TRUTH_KEYS, Lockstep
+from harness.benchrun import wait_and_upload
+from harness.lockstep import TRUTH_KEYS, Lockstep
 from sim.crawlers import BRIDGE_CONFIGS, CRAWLERS
 from sim.errors import PlantTableError, SimConfigError
 from sim.identify import GENTLE, TIGHT, steady_virtual_robot
@@ -19,7 +20,6 @@ from sim.scenarios import scenario
 from sim.simulator import SimConfig
 from sim.truth import TRUTH_COLUMNS
 from tests.test_sim_cli import port, read_truth, run_cli, start
-from vtrack.cli.benchrun import wait_and_upload
 from vtrack.payload import trajectory_to_payload
 from vtrack.vehicle import DEFAULT_VEHICLE, LARGE_VEHICLE
 

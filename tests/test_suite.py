@@ -13,11 +13,11 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from harness.benchrun import RunSpec, run_one
+from harness.conditions import FACTORS, SERVICE_POSE_LATENCY_S, Condition, design_balance, robust_design
+from harness.suite import suite_markdown, suite_targets, summarise_suite
 from sim.sensors import SensorNoise, Sensors
-from vtrack.cli.benchrun import RunSpec, run_one
-from vtrack.cli.conditions import FACTORS, SERVICE_POSE_LATENCY_S, Condition, design_balance, robust_design
-from vtrack.cli.main import main
-from vtrack.cli.suite import suite_markdown, suite_targets, summarise_suite
+from station.main import main
 from vtrack.metrics import parameter_errors
 
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from harness.conditions import Condition
 from sim import physics as ph
 from sim.sensors import SensorNoise, Sensors
-from vtrack.cli.conditions import Condition
 from vtrack.errors import NonFiniteError, VtrackError
 from vtrack.estimation import EstimatorConfig, EstimatorStatus, StateEstimator, _PlanarEkf
 from vtrack.geometry import Pose2D, rotate_inverse
@@ -326,7 +326,7 @@ PoseFault = Callable[[float, float, float, float], tuple[float, float, float]]
 
 
 def suite_noise(scale: float, latency: float = 0.04) -> SensorNoise:
-    """The robust suite's sensor noise at `scale` times the simulator's defaults (vtrack.cli.conditions)."""
+    """The robust suite's sensor noise at `scale` times the simulator's defaults (harness.conditions)."""
     return Condition("test", "figure-eight", noise_scale=scale, pose_latency_s=latency).sim_config(0).noise
 
 

@@ -5,7 +5,7 @@ baseline and the commands alike; the table gives the median and the minimum over
 their ratios to the baseline's (on a loaded machine the minima are the steadier figure). The target
 (issue 15): `vtrack --help` and `vtrack status` against a running vehicle service within 3x the
 baseline, and "unreachable" within --timeout (default 2 s). The running service is vtrack-bridge
-with vtrack-sim on a private udp_multicast bus (bridge/testbench.py).
+with vtrack-sim on a private udp_multicast bus (harness/testbench.py).
 
     .venv/bin/python tools/bench_cli.py              # 5 rounds
     .venv/bin/python tools/bench_cli.py --rounds 9
@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bridge.testbench import Bench, free_tcp_port
+from harness.testbench import Bench, free_tcp_port
 
 TARGET_RATIO = 3.0
 
@@ -32,7 +32,7 @@ def vtrack_argv() -> list[str]:
     script = Path(sys.executable).with_name("vtrack")
     if script.exists():
         return [str(script)]
-    return [sys.executable, "-c", "import sys; from vtrack.cli.main import main; sys.exit(main())"]
+    return [sys.executable, "-c", "import sys; from station.main import main; sys.exit(main())"]
 
 
 def timed(argv: list[str]) -> tuple[float, int]:

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from vtrack.cli.benchperf import kalman_baseline_filter
+from harness.benchperf import kalman_baseline_filter
 from vtrack.controllers import VirtualRobotController
 from vtrack.estimation import StateEstimator
 from vtrack.kinematics import Motion, VirtualRobot

@@ -32,8 +32,8 @@ import time
 from pathlib import Path
 
 from bridge.config import load_config
-from bridge.testbench import SIM_PRIORITY, Bench
-from vtrack.cli.benchperf import kalman_baseline
+from harness.benchperf import kalman_baseline
+from harness.testbench import SIM_PRIORITY, Bench
 from vtrack.paths import circle
 from vtrack.payload import trajectory_to_payload
 
@@ -41,7 +41,7 @@ BASELINE = """
 import json, sys, time
 import numpy as np
 from bridge.realtime import set_fifo
-from vtrack.cli.benchperf import kalman_baseline_filter
+from harness.benchperf import kalman_baseline_filter
 duration, period, priority = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
 kf, z = kalman_baseline_filter()  # imports done before the priority: at FIFO they would stall the loop
 policy = "OTHER"

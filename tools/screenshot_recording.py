@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     from rerun.experimental import ViewerClient
 
-    from vtrack.cli.review import rerun_binary
+    from harness.viewer import rerun_binary
 
     viewer = ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True,
                                 executable_path=rerun_binary())

@@ -21,9 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-from vtrack.cli.bench import default_workers
-from vtrack.cli.benchreport import targets_markdown
-from vtrack.cli.suite import (
+from harness.bench import default_workers
+from harness.benchreport import targets_markdown
+from harness.suite import (
     failed,
     run_conditions,
     select_conditions,
