@@ -66,17 +66,19 @@ def test_upload_to_an_unreachable_vehicle_says_so_before_its_local_check_imports
 
 
 def test_the_recording_reader_needs_neither_rerun_at_import_nor_the_services_packages() -> None:
-    """It shares the recording's names with the service through recording.layout only."""
+    """It shares the recording's names with the service through recording.layout only (floor 2), never
+    through the service's package."""
     probe = ("import json, sys, station.recording; "
              "print(json.dumps(sorted({name.split('.')[0] for name in sys.modules})))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, check=True)
-    assert set(json.loads(done.stdout)) & {*HEAVY, "can", "zenoh", "cantools", "sim"} == set()
+    assert set(json.loads(done.stdout)) & {*HEAVY, "can", "zenoh", "cantools", "sim", "bridge"} == set()
 
 
 def test_the_vehicle_service_runs_without_the_simulators_package() -> None:
     """The service's modules (the recorder included) import nothing from sim/: a vehicle computer has only
-    bridge/, vtrack/ and firmware_protocol/."""
+    bridge/, recording/, vtrack/ and firmware_protocol/ (lint-imports keeps it statically: pyproject's
+    service-without-sim contract; this checks what a run really loads)."""
     probe = ("import json, sys, bridge.cli, bridge.service, bridge.recorder; "
              "print(json.dumps(sorted({name.split('.')[0] for name in sys.modules})))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True,
