@@ -12,11 +12,11 @@ from collections.abc import Sequence
 
 import zenoh
 
-from vtrack.cli import bench, calibrate, commands, demo, doctor, fleet, review, router, upload, watch
+from vtrack.cli import bench, calibrate, commands, demo, doctor, export, fleet, review, router, upload, watch
 from vtrack.cli.errors import EXIT_ERROR, CliError
 from vtrack.errors import VtrackError
 
-SUBCOMMANDS = (upload, commands, watch, fleet, review, router, demo, bench, doctor, calibrate)
+SUBCOMMANDS = (upload, commands, watch, fleet, review, export, router, demo, bench, doctor, calibrate)
 
 EPILOG = """\
 exit codes: 0 done, 1 bad input (file, option, configuration), 2 refused (by the vehicle, or by the

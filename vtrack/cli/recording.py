@@ -26,11 +26,12 @@ from firmware_protocol.messages import BridgeState
 from vtrack.cli.errors import EXIT_ERROR, CliError
 
 PROPERTIES = "/__properties/vtrack"
+LOG_TIME = "log_time"  # rerun's own wall-clock timeline, on what is logged one at a time
 # Entities in display units, read back in SI: file entity -> (SI entity, scale to SI).
 TO_SI = {"/error/position_cm": ("/error/position", 0.01), "/error/x_cm": ("/error/x", 0.01),
          "/error/y_cm": ("/error/y", 0.01), "/error/heading_deg": ("/error/theta", math.pi / 180.0),
          **{f"/virtual/{kind}/{name}_cm": (f"/virtual/{kind}/{name}", 0.01)
-            for kind in ("predicted", "measured") for name in ("x", "y", "tread")}}
+            for kind in ("predicted", "measured", "predicted_std") for name in ("x", "y", "tread")}}
 _TRUE_ROBOT = ("/truth/virtual/x", "/truth/virtual/y", "/truth/virtual/tread", "/truth/velocity/omega")
 _ROBOTS = {"controller": "/virtual/predicted", "eq6": "/virtual/measured"}  # in SI, after TO_SI
 _RRD_MAGIC = b"RRF2"
@@ -58,6 +59,9 @@ class Recording:
     has_blueprint: bool
     static: dict[str, dict[str, Any]] = field(default_factory=dict)  # /world/... -> static components
     ends_early: bool = False  # the file stops before rerun's end-of-stream marker
+    # wall clock minus vehicle time (s), the smallest over what was logged one at a time with both (`log_time`
+    # beside `vehicle_time`: events, desired paths); None without any
+    wall_offset_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,6 +165,7 @@ def _read(path: Path, shown: Path, ended: bool) -> Recording:
     static: dict[str, dict[str, Any]] = {}
     properties: dict[str, Any] = {}
     bounds: list[float] = []
+    offsets: list[float] = []
     for chunk in chunks:
         batch = chunk.to_record_batch()
         names = batch.schema.names
@@ -176,8 +181,12 @@ def _read(path: Path, shown: Path, ended: bool) -> Recording:
                 static.setdefault(entity, {}).update(
                     {n: batch.column(n).to_pylist()[-1] for n in names if not n.startswith("rerun.")})
             continue
-        t = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) / 1e9
+        t_ns = batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False)
+        t = t_ns / 1e9
         bounds += [float(t.min()), float(t.max())]
+        if LOG_TIME in names:
+            wall_ns = batch.column(LOG_TIME).cast(pa.int64()).to_numpy(zero_copy_only=False)
+            offsets.append(float(np.min(wall_ns - t_ns)) / 1e9)
         scale = 1.0
         if entity in TO_SI:
             entity, scale = TO_SI[entity]
@@ -205,7 +214,7 @@ def _read(path: Path, shown: Path, ended: bool) -> Recording:
         order = np.argsort(t, kind="stable")
         series[entity] = Series(t[order], [values[entity][i] for i in order])
     return Recording(series, properties, min(bounds, default=None), max(bounds, default=None), has_blueprint,
-                     static=static)
+                     static=static, wall_offset_s=min(offsets, default=None))
 
 
 def _cell(value: Any) -> Any:

@@ -1,0 +1,64 @@
+"""A CAN log written by `vtrack-bridge --can-log` (python-can's .log, candump -L; .asc; .blf) read back in
+the recording's vehicle time.
+
+The service stamps the frames it sends with its loop clock (vehicle time) and keeps the interface's receive
+stamps of the frames it receives (SocketCAN and udp_multicast: the kernel's wall clock); a lockstep run's
+are all simulation time, which is its vehicle time. A stamp from WALL_CLOCK_MIN_S on is therefore taken as
+the wall clock and moved to vehicle time by the recording's wall-clock offset (its `log_time` against
+`vehicle_time`), a smaller one as vehicle time already.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from bridge.can_io import LOG_SUFFIXES
+from vtrack.cli.errors import EXIT_ERROR, CliError
+
+WALL_CLOCK_MIN_S = 1e9  # 2001-09-09 in Unix time; no vehicle service runs that long
+
+
+@dataclass(frozen=True, slots=True)
+class CanLog:
+    """The log's frames in time order as (vehicle time ns, frame), and what was wrong with it."""
+
+    frames: list[tuple[int, can.Message]]
+    warnings: list[str]
+
+
+def read_can_log(path: Path, wall_offset_s: float | None) -> CanLog:
+    """Every frame of a CAN log in vehicle time; a CliError when it cannot be read at all. A log that ends
+    in a malformed frame (the service killed mid-line) is read up to it, with a warning."""
+    if path.suffix.lower() not in LOG_SUFFIXES:
+        raise CliError(f"--can-log {path}: unknown format {path.suffix!r}; use {', '.join(LOG_SUFFIXES)}")
+    if not path.is_file():
+        raise CliError(f"--can-log {path}: no such file")
+    frames: list[tuple[int, can.Message]] = []
+    warnings: list[str] = []
+    wall = 0
+    try:
+        reader = can.LogReader(path)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"--can-log {path}: cannot read: {exc}", EXIT_ERROR) from None
+    try:
+        for msg in reader:
+            t = msg.timestamp
+            if t >= WALL_CLOCK_MIN_S:
+                if wall_offset_s is None:
+                    wall += 1
+                    continue
+                t -= wall_offset_s
+            frames.append((round(t * 1e9), msg))
+    except Exception as exc:  # python-can's readers raise what the parsing meets; the frames before it count
+        warnings.append(f"--can-log {path}: read up to frame {len(frames) + wall + 1}, which is malformed "
+                        f"({type(exc).__name__}: {exc})")
+    finally:
+        reader.stop()
+    if wall:
+        warnings.append(f"--can-log {path}: {wall} frames stamped by the wall clock left out: the recording "
+                        "has no wall-clock time to place them in vehicle time")
+    frames.sort(key=lambda f: f[0])
+    return CanLog(frames, warnings)
