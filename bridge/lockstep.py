@@ -7,6 +7,9 @@ clock anywhere: a run is deterministic under the simulator's seed. The "oracle" 
 true motion every cycle: its virtual robot (paper Eq. 6) and its drift. `predictor` replaces the
 "predicted" strategy's configuration (ablations).
 
+`can_log` (bridge.can_io.CanLog, the service's --can-log) records the frames both ways, the loop's marked
+Tx, in simulation time.
+
 transport="direct" hands the very same can.Message frames over without the virtual bus, which only
 copies them (python-can deep-copies every frame it delivers: ~10 us each, ~100 us per cycle here).
 The frames, their decoding and the results are identical; use it where speed matters (benchmarks).
@@ -24,6 +27,7 @@ from typing import Any
 import can
 import numpy as np
 
+from bridge.can_io import CanLog
 from bridge.config import BridgeConfig, default_config
 from bridge.loop import ControlLoop
 from bridge.recorder import Recorder
@@ -99,6 +103,7 @@ class Lockstep:
         recorder: Recorder | None = None,
         transport: str = "virtual",
         predictor: PredictorConfig | None = None,
+        can_log: CanLog | None = None,
     ) -> None:
         if transport not in TRANSPORTS:
             raise VtrackError(f"unknown lockstep transport {transport!r}; valid: {', '.join(TRANSPORTS)}")
@@ -111,6 +116,7 @@ class Lockstep:
         self.loop = ControlLoop(self.config, strategy=strategy)
         self._oracle = strategy.source if isinstance(strategy.source, OracleParameters) else None
         self.recorder = recorder
+        self.can_log = can_log
         if recorder is not None:
             layout = sim_config.ground_layout()
             recorder.ground_map(layout.default.name, [GroundRegion(r.name, r.ground.name, r.polygon)
@@ -148,13 +154,17 @@ class Lockstep:
         self._k += 1
         self.t = now = self._k * self.period
         frames = self.sim.run_until(now)
+        can_log = self.can_log
+        if can_log is not None:
+            for frame in frames:
+                can_log.put(frame)
         if self._oracle is not None:
             self._oracle.set_true_motion(self.sim.true_motion())
         loop = self.loop
         if self._buses is None:
             loop.read([(frame.timestamp, frame) for frame in frames])
             loop.update(now)
-            for frame in loop.write(now):
+            for frame in self._sent(loop.write(now)):
                 self.sim.receive(frame)
         else:
             sim_bus, loop_bus = self._buses
@@ -165,7 +175,7 @@ class Lockstep:
                 received.append((msg.timestamp, msg))
             loop.read(received)
             loop.update(now)
-            for frame in loop.write(now):
+            for frame in self._sent(loop.write(now)):
                 loop_bus.send(frame)
             while (msg := sim_bus.recv(0.0)) is not None:
                 self.sim.receive(msg)
@@ -183,6 +193,14 @@ class Lockstep:
             self.recorder.record(record)
             self.recorder.truth(truth)
         self._collect()
+
+    def _sent(self, frames: list[can.Message]) -> list[can.Message]:
+        """The loop's frames, marked Tx and logged as the service's CanIO.send does."""
+        if self.can_log is not None:
+            for frame in frames:
+                frame.is_rx = False
+                self.can_log.put(frame)
+        return frames
 
     def _collect(self) -> None:
         events, paths = self.loop.drain_events()

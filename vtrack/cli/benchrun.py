@@ -28,6 +28,7 @@ from vtrack.metrics import path_errors
 from vtrack.trajectory import Trajectory
 
 if TYPE_CHECKING:
+    from bridge.can_io import CanLog
     from bridge.lockstep import Lockstep, LockstepResult
     from bridge.recorder import Recorder
     from vtrack.cli.conditions import Condition
@@ -124,8 +125,8 @@ class ScenarioRun:
 
 def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 pace: Callable[[float], None] | None = None) -> ScenarioRun:
-    """Run one scenario in lockstep.
+                 pace: Callable[[float], None] | None = None, can_log: CanLog | None = None) -> ScenarioRun:
+    """Run one scenario in lockstep (its CAN traffic into `can_log` when given).
 
     `progress(t, fraction)` is called about ten times per simulated second; `pace(t)` likewise (the
     demo's --realtime sleeps in it). Raises VtrackError when the run cannot start.
@@ -146,7 +147,8 @@ def run_lockstep(spec: RunSpec, *, recorder: Recorder | None = None,
     if spec.predictor:
         vehicle = configs[1].vehicle if configs[1] is not None else sc.vehicle()
         options["predictor"] = predictor_config(vehicle, spec.predictor)
-    with Lockstep(*configs, spec.controller, fixed_robot=fixed, recorder=recorder, **options) as lockstep:
+    with Lockstep(*configs, spec.controller, fixed_robot=fixed, recorder=recorder, can_log=can_log,
+                  **options) as lockstep:
         start = wait_and_upload(lockstep, trajectory_to_payload(trajectory), READY_TIMEOUT_S)
         problems: list[str] = []
         guard = _divergence_guard(lockstep, trajectory.arrays(), problems)

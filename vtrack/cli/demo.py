@@ -40,6 +40,8 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--realtime", action="store_true", help="pace the run by the wall clock")
     parser.add_argument("--viewer", action="store_true",
                         help="also stream to a live rerun viewer (spawned, or the one already running)")
+    parser.add_argument("--can-log", type=Path, metavar="FILE",
+                        help="record the CAN traffic too, as vtrack-bridge --can-log (.blf, .asc, .log)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="stop after S simulated seconds of tracking (default: the whole scenario)")
     parser.set_defaults(func=run)
@@ -148,6 +150,15 @@ def _demo(args: argparse.Namespace) -> int:
                         strategy=args.controller)
     if args.viewer:
         _stream_to_viewer(recorder)
+    can_log = None
+    if args.can_log is not None:
+        from bridge.can_io import CanLog, CanOpenError
+
+        try:
+            can_log = CanLog(args.can_log)
+        except CanOpenError as exc:
+            recorder.close()
+            raise CliError(str(exc), EXIT_REFUSED) from None
     spec = RunSpec(sc.name, args.controller, args.seed, fixed, max_time=args.duration)
     total = min(trajectory.duration, args.duration or math.inf)
     bar = tqdm(total=round(total, 1), unit="s", desc="tracking", file=sys.stderr, dynamic_ncols=True,
@@ -159,10 +170,12 @@ def _demo(args: argparse.Namespace) -> int:
     run_started = time.perf_counter()
     try:
         run = run_lockstep(spec, recorder=recorder, progress=progress,
-                           pace=_Pacer() if args.realtime else None)
+                           pace=_Pacer() if args.realtime else None, can_log=can_log)
     finally:
         bar.close()
         recorder.close()
+        if can_log is not None:
+            can_log.close()
     wall = time.perf_counter() - run_started
     record = record_of(spec, run, wall)
     print()
@@ -172,6 +185,8 @@ def _demo(args: argparse.Namespace) -> int:
     else:
         print(f"\nrecording: {recorder.path}")
         print(f"open it:   {_vtrack_command()} review {recorder.path}")
+    if can_log is not None:
+        print(f"CAN log:   {can_log.path}" + (f" (failed: {can_log.failed})" if can_log.failed else ""))
     return 1 if record["error"] else 0
 
 

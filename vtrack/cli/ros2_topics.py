@@ -243,25 +243,26 @@ def _frame(t_ns: int, msg: can.Message) -> dict[str, Any]:
 
 def can_messages(frames: Iterable[tuple[int, can.Message]]) -> Iterator[Message]:
     """Raw frames (`/from_can_bus` received, `/to_can_bus` sent, as ros2_socketcan names them) and, decoded
-    with the CAN contract, the IMU (a gyro frame with the latest accelerometer frame) and the pose fixes.
+    with the CAN contract, the IMU (each accelerometer frame with the latest gyro frame: the firmware sends
+    the gyro's first, both every 5 ms) and the pose fixes.
     Frames in time order, (vehicle time ns, frame)."""
-    accel: ImuAccel | None = None
+    gyro: ImuGyro | None = None
     for t_ns, msg in frames:
         yield t_ns, "/from_can_bus" if msg.is_rx else "/to_can_bus", _frame(t_ns, msg)
         try:
             decoded = decode_frame(msg).message
         except FrameError:
             continue  # not in the contract, or corrupt: the raw frame says all there is
-        if isinstance(decoded, ImuAccel):
-            accel = decoded
-        elif isinstance(decoded, ImuGyro) and accel is not None:
+        if isinstance(decoded, ImuGyro):
+            gyro = decoded
+        elif isinstance(decoded, ImuAccel) and gyro is not None:
             unknown = [0.0] * 9  # sensor_msgs/Imu: zeros = covariance unknown
             yield t_ns, "/imu", {
                 "header": _header(t_ns, BASE_LINK), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
                 "orientation_covariance": [-1.0] + [0.0] * 8,  # -1: no orientation estimate
-                "angular_velocity": {"x": decoded.rate_x, "y": decoded.rate_y, "z": decoded.rate_z},
+                "angular_velocity": {"x": gyro.rate_x, "y": gyro.rate_y, "z": gyro.rate_z},
                 "angular_velocity_covariance": unknown,
-                "linear_acceleration": {"x": accel.accel_x, "y": accel.accel_y, "z": accel.accel_z},
+                "linear_acceleration": {"x": decoded.accel_x, "y": decoded.accel_y, "z": decoded.accel_z},
                 "linear_acceleration_covariance": unknown}
         elif isinstance(decoded, OdomPose):
             yield t_ns, "/vtrack/pose_fix", {"header": _header(t_ns, ODOM),
