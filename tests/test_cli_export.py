@@ -269,7 +269,7 @@ def test_bad_input_is_one_line_with_the_exit_code(
         (["export", str(rrd), "--mcap", str(out), "--can-log", str(tmp_path / "absent.log")], 1,
          f"--can-log {tmp_path / 'absent.log'}: no such file"),
         (["export", str(rrd), "--mcap", str(out), "--can-log", str(rrd)], 1,
-         f"--can-log {rrd}: unknown format '.rrd'; use .blf, .asc, .log"),
+         f"--can-log {rrd}: cannot read: No read support for unknown log format \".rrd\""),
     ]
     for argv, code, message in cases:
         assert main(argv) == code, argv

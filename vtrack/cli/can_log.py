@@ -15,7 +15,6 @@ from pathlib import Path
 
 import can
 
-from bridge.can_io import LOG_SUFFIXES
 from vtrack.cli.errors import EXIT_ERROR, CliError
 
 WALL_CLOCK_MIN_S = 1e9  # 2001-09-09 in Unix time; no vehicle service runs that long
@@ -30,10 +29,9 @@ class CanLog:
 
 
 def read_can_log(path: Path, wall_offset_s: float | None) -> CanLog:
-    """Every frame of a CAN log in vehicle time; a CliError when it cannot be read at all. A log that ends
-    in a malformed frame (the service killed mid-line) is read up to it, with a warning."""
-    if path.suffix.lower() not in LOG_SUFFIXES:
-        raise CliError(f"--can-log {path}: unknown format {path.suffix!r}; use {', '.join(LOG_SUFFIXES)}")
+    """Every frame of a CAN log in vehicle time (python-can's reader for its extension); a CliError when it
+    cannot be read at all. A log that ends in a malformed frame (the service killed mid-line) is read up to
+    it, with a warning."""
     if not path.is_file():
         raise CliError(f"--can-log {path}: no such file")
     frames: list[tuple[int, can.Message]] = []
