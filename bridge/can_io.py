@@ -10,7 +10,10 @@ exception from the bus, or a bus-off error frame) is reported, the bus is shut d
 exponential backoff by a supervisor thread; meanwhile `healthy` is False and the loop brakes.
 `--can-log` records all traffic, both directions, through python-can's Logger (format by extension),
 written from its own thread: each frame once, the ones we sent marked Tx (the echo of our own frames
-that some buses, udp_multicast among them, deliver back is recognised and not logged again).
+that some buses, udp_multicast among them, deliver back is recognised and not logged again), all on the
+wall clock: a received frame keeps the interface's stamp, a sent one is stamped when it went out (the loop
+stamps it with its own clock, which the log's readers cannot place; python-can's .log writer would even
+replace a stamp older than the file's first by that first one).
 """
 
 from __future__ import annotations
@@ -278,6 +281,7 @@ class CanIO:
                 continue
             sent += 1
             if self._can_log is not None:
+                msg.timestamp = time.time()  # the frame is gone: its stamp now serves the log alone
                 self._can_log.put(msg)
         return sent
 
