@@ -286,3 +286,44 @@ def test_bad_input_is_one_line_with_the_exit_code(
         main(["export", "--help"])
     assert exc.value.code == 0
     assert "--can-log FILE" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_vehicle_services_can_log_lines_up_with_its_recording(tmp_path: Path) -> None:
+    """vtrack-bridge --log-dir --can-log against vtrack-sim on udp_multicast: received frames carry the
+    kernel's wall clock, sent ones the wall clock at sending; both land in vehicle time beside the
+    recording's cycles (the first command to move, on the bus and in the recording)."""
+    from bridge.testbench import TOLERANT_SENSORS_TOML, Bench
+    from firmware_protocol.codec import decode
+    from vtrack.paths import line
+    from vtrack.payload import trajectory_to_payload
+
+    config = tmp_path / "bridge.toml"
+    config.write_text(TOLERANT_SENSORS_TOML)
+    log = tmp_path / "can.log"
+    with Bench(tmp_path, bridge_args=["--log-dir", str(tmp_path), "--can-log", str(log),
+                                      "--config", str(config)]) as bench:
+        bench.start()
+        bench.wait_ready()
+        trajectory = line(0.6, 0.3)
+        assert bench.upload(trajectory_to_payload(trajectory))["accepted"]
+        assert bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 20.0)["state"] == \
+            "FINISHED", bench.log_tail()
+        bench.kill_bridge(signal.SIGTERM)
+        assert bench.bridge is not None and bench.bridge.wait(60) == 0
+    (rrd,) = tmp_path.glob("crawler1-*.rrd")
+    out = tmp_path / "run.mcap"
+    assert main(["export", str(rrd), "--mcap", str(out), "--can-log", str(log)]) == 0
+    recording = read_recording(rrd)
+    messages = _read_rosbags(out)
+    assert len(messages["/to_can_bus"]) + len(messages["/from_can_bus"]) == len(log.read_text().splitlines())
+    commands = [(t, decode(m.id, bytes(m.data[:m.dlc])).message) for t, m in messages["/to_can_bus"]
+                if m.id == 0x100]
+    on_bus = next(t for t, c in commands if c.left_speed != 0.0) / 1e9
+    cmd = recording.series["/belt/cmd/left"]
+    recorded = next(t for t, v in zip(cmd.t, cmd.values, strict=True) if v != 0.0)
+    print(f"\nfirst moving command: on the bus {on_bus:.4f} s, recorded {recorded:.4f} s of vehicle time "
+          f"({1e3 * (on_bus - recorded):+.1f} ms)")
+    assert abs(on_bus - recorded) < 0.05
+    received = [t for t, _ in messages["/from_can_bus"]]
+    assert 0.0 <= received[0] / 1e9 < recording.t_first + 1.0, "the bus is heard from the service's start"
