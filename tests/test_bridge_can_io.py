@@ -157,42 +157,23 @@ def test_can_log_records_both_directions(tmp_path: Path, suffix: str) -> None:
     crawler = can.Bus(interface="virtual", channel=channel)
     try:
         io.start()
+        heard = time.time()
         crawler.send(_frame(0x200, b"\x10\x20"))
         assert len(_drain(io, 1)) == 1
-        io.send([can.Message(arbitration_id=0x100, data=b"\x30\x40", is_extended_id=False,
-                             timestamp=time.time())])
-    finally:
-        io.stop()
-        crawler.shutdown()
-        can_log.close()
-    read = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
-    assert read == [(0x200, b"\x10\x20"), (0x100, b"\x30\x40")]
-
-
-def test_can_log_stamps_sent_frames_on_the_wall_clock_as_received_ones(tmp_path: Path) -> None:
-    """The loop stamps its frames with its own clock (seconds since the service started); the log gets the
-    time each went out, on the wall clock of the received frames' stamps, in the order they happened."""
-    channel = f"vtrack-log-{uuid.uuid4().hex}-bus"
-    path = tmp_path / "traffic.log"
-    can_log = CanLog(path)
-    io = CanIO(default_config().can, bus_factory=lambda: can.Bus(interface="virtual", channel=channel),
-               can_log=can_log)
-    crawler = can.Bus(interface="virtual", channel=channel)
-    try:
-        io.start()
-        crawler.send(_frame(0x200, b"\x10\x20"))
-        assert len(_drain(io, 1)) == 1
-        before = time.time()
+        while time.time() < heard + 0.02:  # a gap the log must show
+            time.sleep(0.005)
+        # stamped as the loop stamps its frames: its own clock, seconds since the service started
         io.send([can.Message(arbitration_id=0x100, data=b"\x30\x40", is_extended_id=False, timestamp=12.5)])
-        after = time.time()
+        sent = time.time()
     finally:
         io.stop()
         crawler.shutdown()
         can_log.close()
-    received, sent = can.LogReader(path)
-    assert received.is_rx and not sent.is_rx
-    assert received.timestamp <= sent.timestamp
-    assert before - 1e-6 <= sent.timestamp <= after + 1e-6  # the .log keeps microseconds
+    received, tx = can.LogReader(path)
+    assert [(m.arbitration_id, bytes(m.data)) for m in (received, tx)] == [(0x200, b"\x10\x20"),
+                                                                           (0x100, b"\x30\x40")]
+    # on the received frames' (wall) clock, as it went out (.asc: relative times; 1 us resolution)
+    assert 0.0 < tx.timestamp - received.timestamp <= sent - heard + 1e-5
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])

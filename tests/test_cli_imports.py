@@ -15,7 +15,7 @@ import pytest
 
 from bridge.testbench import ROOT, free_tcp_port
 
-HEAVY = ("scipy", "filterpy", "numba", "rerun", "matplotlib")
+HEAVY = ("scipy", "filterpy", "numba", "rerun", "matplotlib", "mcap", "mcap_ros2", "rosbags")
 
 PROBE = """
 import contextlib, io, json, sys

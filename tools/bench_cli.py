@@ -42,11 +42,15 @@ def timed(argv: list[str]) -> tuple[float, int]:
     return time.perf_counter() - started, code
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+def rounds_argument(doc: str | None) -> int:
+    """The benchmark's --rounds (default 5), its --help the script's docstring."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=5, help="runs of each case (default 5)")
-    args = parser.parse_args()
+    return int(parser.parse_args().rounds)
+
+
+def main() -> int:
+    rounds = rounds_argument(__doc__)
     vtrack = vtrack_argv()
     refused = f"tcp/127.0.0.1:{free_tcp_port()}"
     waypoints_dir = tempfile.TemporaryDirectory(prefix="vtrack-bench-cli-")
@@ -72,7 +76,7 @@ def main() -> int:
             "vtrack status (silent peer, --timeout 2)": ([*vtrack, "status", "--connect", hung], 3),
         }
         times: dict[str, list[float]] = {name: [] for name in cases}
-        for _ in range(args.rounds):
+        for _ in range(rounds):
             for name, (argv, expected) in cases.items():
                 wall, code = timed(argv)
                 if code != expected:
@@ -82,7 +86,7 @@ def main() -> int:
     waypoints_dir.cleanup()
     walls = next(iter(times.values()))
     base_median, base_min = statistics.median(walls), min(walls)
-    print(f"## Ground-station response ({args.rounds} rounds, wall time of a fresh process)\n")
+    print(f"## Ground-station response ({rounds} rounds, wall time of a fresh process)\n")
     print("| command | median s | min s | median / baseline's | min / baseline's |")
     print("|---|---|---|---|---|")
     for name, walls in times.items():

@@ -11,21 +11,17 @@ and the minimum over the rounds and their ratios to the baseline's, and the size
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from bench_cli import timed, vtrack_argv  # tools/: run as a script, this directory is on the path
+from bench_cli import rounds_argument, timed, vtrack_argv  # tools/ is on the path of a script here
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rounds", type=int, default=5, help="runs of each case (default 5)")
-    args = parser.parse_args()
+    rounds = rounds_argument(__doc__)
     vtrack = vtrack_argv()
     with tempfile.TemporaryDirectory(prefix="vtrack-bench-export-") as tmp:
         runs = Path(tmp)
@@ -42,7 +38,7 @@ def main() -> int:
                                         str(log), "--force"],
         }
         times: dict[str, list[float]] = {name: [] for name in cases}
-        for _ in range(args.rounds):
+        for _ in range(rounds):
             for name, argv in cases.items():
                 seconds, code = timed(argv)
                 if code != 0:
@@ -54,7 +50,7 @@ def main() -> int:
               f"MCAP {out.stat().st_size / 1e6:.2f} MB, with the CAN log "
               f"{merged.stat().st_size / 1e6:.2f} MB")
         base = times["review --summary (baseline)"]
-        print(f"{args.rounds} rounds, each a fresh process (wall time, s)")
+        print(f"{rounds} rounds, each a fresh process (wall time, s)")
         print(f"  {'case':<30} {'median':>7} {'min':>7} {'median/base':>12} {'min/base':>9}")
         for name, t in times.items():
             print(f"  {name:<30} {statistics.median(t):7.2f} {min(t):7.2f} "

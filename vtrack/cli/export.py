@@ -17,17 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from vtrack.cli.errors import EXIT_ERROR, EXIT_OK, EXIT_REFUSED, CliError
-from vtrack.cli.review import DEFAULT_RUNS_DIR, latest_recording
+from vtrack.cli.review import add_recording_arguments, recording_path
 
 
 def add_parser(subparsers: Any) -> None:
     """Register `vtrack export`."""
     parser = subparsers.add_parser("export", help="write a run's recording as an MCAP file of ROS 2 messages",
                                    description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("recording", metavar="RUN.rrd", nargs="?", type=Path,
-                        help="a recording written by vtrack-bridge --log-dir or vtrack demo")
-    parser.add_argument("--latest", nargs="?", type=Path, const=DEFAULT_RUNS_DIR, metavar="DIR",
-                        help=f"export the newest .rrd under DIR instead (default ./{DEFAULT_RUNS_DIR})")
+    add_recording_arguments(parser, "export")
     parser.add_argument("--mcap", type=Path, required=True, metavar="OUT.mcap", help="the MCAP file to write")
     parser.add_argument("--can-log", type=Path, metavar="FILE",
                         help="merge the run's CAN log (vtrack-bridge --can-log: .log, .asc or .blf)")
@@ -39,16 +36,6 @@ def _warn(text: str) -> None:
     print(f"vtrack export: warning: {text}", file=sys.stderr)
 
 
-def _recording_path(args: argparse.Namespace) -> Path:
-    if (args.recording is None) == (args.latest is None):
-        raise CliError("give either RUN.rrd or --latest [DIR]", EXIT_REFUSED)
-    if args.recording is not None:
-        return Path(args.recording)
-    path = latest_recording(args.latest)
-    print(f"vtrack export: the newest recording under {args.latest}: {path}", file=sys.stderr)
-    return path
-
-
 def run(args: argparse.Namespace) -> int:
     """Read the recording (and CAN log), write the MCAP file, print its topics and counts."""
     out = Path(args.mcap)
@@ -58,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--mcap {out}: exists (--force replaces it)")
     if not out.parent.is_dir():
         raise CliError(f"--mcap {out}: no such directory {out.parent}")
-    path = _recording_path(args)
+    path = recording_path(args)
 
     from tqdm import tqdm
 

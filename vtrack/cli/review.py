@@ -41,10 +41,7 @@ def add_parser(subparsers: Any) -> None:
     """Register `vtrack review`."""
     parser = subparsers.add_parser("review", help="open a run's rerun recording, or print its summary",
                                    description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("recording", metavar="RUN.rrd", nargs="?", type=Path,
-                        help="a recording written by vtrack-bridge --log-dir or vtrack demo")
-    parser.add_argument("--latest", nargs="?", type=Path, const=DEFAULT_RUNS_DIR, metavar="DIR",
-                        help=f"review the newest .rrd under DIR instead (default ./{DEFAULT_RUNS_DIR})")
+    add_recording_arguments(parser, "review")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--web", action="store_true", help="serve rerun's web viewer on 127.0.0.1")
     mode.add_argument("--summary", action="store_true", help="print the run's summary, no viewer")
@@ -56,6 +53,14 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="PORT",
                         help=f"with --web: port of rerun's data server (default {DEFAULT_GRPC_PORT})")
     parser.set_defaults(func=run)
+
+
+def add_recording_arguments(parser: argparse.ArgumentParser, verb: str) -> None:
+    """RUN.rrd or --latest [DIR], the recording a subcommand reads (see recording_path)."""
+    parser.add_argument("recording", metavar="RUN.rrd", nargs="?", type=Path,
+                        help="a recording written by vtrack-bridge --log-dir or vtrack demo")
+    parser.add_argument("--latest", nargs="?", type=Path, const=DEFAULT_RUNS_DIR, metavar="DIR",
+                        help=f"{verb} the newest .rrd under DIR instead (default ./{DEFAULT_RUNS_DIR})")
 
 
 def rerun_binary() -> str:
@@ -91,13 +96,14 @@ def latest_recording(directory: Path) -> Path:
     return max(found, key=lambda p: (p.stat().st_mtime, p.name))
 
 
-def _recording_path(args: argparse.Namespace) -> Path:
+def recording_path(args: argparse.Namespace) -> Path:
+    """The recording of add_recording_arguments' options; the newest one found is said on stderr."""
     if (args.recording is None) == (args.latest is None):
         raise CliError("give either RUN.rrd or --latest [DIR]", EXIT_REFUSED)
     if args.recording is not None:
         return Path(args.recording)
     path = latest_recording(args.latest)
-    print(f"vtrack review: the newest recording under {args.latest}: {path}", file=sys.stderr)
+    print(f"vtrack {args.command}: the newest recording under {args.latest}: {path}", file=sys.stderr)
     return path
 
 
@@ -138,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     """Summary, picture, web viewer or native viewer."""
     if args.json and not args.summary:
         raise CliError("--json goes with --summary")
-    path = _recording_path(args)
+    path = recording_path(args)
     if args.png is not None:
         from vtrack.cli.benchreport import require_matplotlib
 

@@ -55,7 +55,7 @@ Message = tuple[int, str, dict[str, Any]]
 
 _LOG_LEVELS = {"DEBUG": 10, "INFO": 20, "WARN": 30, "ERROR": 40, "FATAL": 50}  # rcl_interfaces/msg/Log
 _DIAGNOSTIC_LEVELS = {BridgeState.STOPPED: 1, BridgeState.FAULT: 2}  # WARN, ERROR; the others OK (0)
-_UNKNOWN_COVARIANCE = [0.0] * 36  # REP-145's "unknown": the recording holds no covariance of the estimate
+_UNKNOWN_COVARIANCE = [0.0] * 36  # all zeros: unknown (as sensor_msgs/Imu defines it); none is recorded
 
 
 def nanoseconds(t: float) -> int:
