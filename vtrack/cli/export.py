@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         streams.append(can_messages(log.frames))
     metadata = {"source": str(path), "ends_early": str(recording.ends_early).lower(),
                 "time": "vehicle_time: seconds since the vehicle service started",
-                **{k: str(v) for k, v in recording.properties.items()}}
+                **{k: ",".join(map(str, v)) if isinstance(v, list) else str(v)
+                   for k, v in recording.properties.items()}}
     start, end = nanoseconds(recording.t_first), nanoseconds(recording.t_last)
     bar_format = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}]"
     with tqdm(total=round(recording.t_last - recording.t_first, 1), unit="s", desc="export", file=sys.stderr,
