@@ -282,6 +282,12 @@ def test_bad_input_is_one_line_with_the_exit_code(
     assert main(["export", str(rrd), "--mcap", str(out), "--force"]) == 0
     assert out.read_bytes()[:8] == b"\x89MCAP0\r\n"
     assert not list(tmp_path.glob(".*.part")), "no partial file left"
+    runs = tmp_path / "runs"
+    assert main(["demo", "--log-dir", str(runs), "--can-log", str(tmp_path / "can.pcap")]) == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"vtrack demo: error: --can-log {str(tmp_path / 'can.pcap')!r}: unknown format '.pcap'; "
+        "use .blf, .asc, .log")
+    assert not runs.exists(), "no recording without its CAN log"
     with pytest.raises(SystemExit) as exc:
         main(["export", "--help"])
     assert exc.value.code == 0

@@ -144,21 +144,20 @@ def _demo(args: argparse.Namespace) -> int:
         rr.spawn(port=VIEWER_PORT, connect=False, executable_path=rerun_binary(),
                  recording=rr.RecordingStream("vtrack-viewer"))  # spawn only: no data goes through it
         _wait_for_viewer(VIEWER_PORT, VIEWER_TIMEOUT_S)
+    can_log = None
+    if args.can_log is not None:  # before the recording: a refused log leaves no recording behind
+        from bridge.can_io import CanLog, CanOpenError
+
+        try:
+            can_log = CanLog(args.can_log)
+        except CanOpenError as exc:
+            raise CliError(str(exc), EXIT_REFUSED) from None
     vehicle_id = default_config().vehicle_id
     args.log_dir.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(recording_path(args.log_dir, vehicle_id), vehicle_id=vehicle_id,
                         strategy=args.controller)
     if args.viewer:
         _stream_to_viewer(recorder)
-    can_log = None
-    if args.can_log is not None:
-        from bridge.can_io import CanLog, CanOpenError
-
-        try:
-            can_log = CanLog(args.can_log)
-        except CanOpenError as exc:
-            recorder.close()
-            raise CliError(str(exc), EXIT_REFUSED) from None
     spec = RunSpec(sc.name, args.controller, args.seed, fixed, max_time=args.duration)
     total = min(trajectory.duration, args.duration or math.inf)
     bar = tqdm(total=round(total, 1), unit="s", desc="tracking", file=sys.stderr, dynamic_ncols=True,
