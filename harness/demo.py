@@ -40,6 +40,8 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--realtime", action="store_true", help="pace the run by the wall clock")
     parser.add_argument("--viewer", action="store_true",
                         help="also stream to a live rerun viewer (spawned, or the one already running)")
+    parser.add_argument("--can-log", type=Path, metavar="FILE",
+                        help="record the CAN traffic too, as vtrack-bridge --can-log (.blf, .asc, .log)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="stop after S simulated seconds of tracking (default: the whole scenario)")
     parser.set_defaults(func=run)
@@ -142,6 +144,14 @@ def _demo(args: argparse.Namespace) -> int:
         rr.spawn(port=VIEWER_PORT, connect=False, executable_path=rerun_binary(),
                  recording=rr.RecordingStream("vtrack-viewer"))  # spawn only: no data goes through it
         _wait_for_viewer(VIEWER_PORT, VIEWER_TIMEOUT_S)
+    can_log = None
+    if args.can_log is not None:  # before the recording: a refused log leaves no recording behind
+        from bridge.can_io import CanLog, CanOpenError
+
+        try:
+            can_log = CanLog(args.can_log)
+        except CanOpenError as exc:
+            raise CliError(str(exc), EXIT_REFUSED) from None
     vehicle_id = default_config().vehicle_id
     args.log_dir.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(recording_path(args.log_dir, vehicle_id), vehicle_id=vehicle_id,
@@ -159,10 +169,12 @@ def _demo(args: argparse.Namespace) -> int:
     run_started = time.perf_counter()
     try:
         run = run_lockstep(spec, recorder=recorder, progress=progress,
-                           pace=_Pacer() if args.realtime else None)
+                           pace=_Pacer() if args.realtime else None, can_log=can_log)
     finally:
         bar.close()
         recorder.close()
+        if can_log is not None:
+            can_log.close()
     wall = time.perf_counter() - run_started
     record = record_of(spec, run, wall)
     print()
@@ -172,6 +184,8 @@ def _demo(args: argparse.Namespace) -> int:
     else:
         print(f"\nrecording: {recorder.path}")
         print(f"open it:   {_vtrack_command()} review {recorder.path}")
+    if can_log is not None:
+        print(f"CAN log:   {can_log.path}" + (f" (failed: {can_log.failed})" if can_log.failed else ""))
     return 1 if record["error"] else 0
 
 

@@ -14,10 +14,10 @@ import zenoh
 
 from harness import bench, demo
 from harness.errors import EXIT_ERROR, CliError
-from station import calibrate, commands, doctor, fleet, review, router, upload, watch
+from station import calibrate, commands, doctor, export, fleet, review, router, upload, watch
 from vtrack.errors import VtrackError
 
-SUBCOMMANDS = (upload, commands, watch, fleet, review, router, demo, bench, doctor, calibrate)
+SUBCOMMANDS = (upload, commands, watch, fleet, review, export, router, demo, bench, doctor, calibrate)
 
 EPILOG = """\
 exit codes: 0 done, 1 bad input (file, option, configuration), 2 refused (by the vehicle, or by the

@@ -157,16 +157,23 @@ def test_can_log_records_both_directions(tmp_path: Path, suffix: str) -> None:
     crawler = can.Bus(interface="virtual", channel=channel)
     try:
         io.start()
+        heard = time.time()
         crawler.send(_frame(0x200, b"\x10\x20"))
         assert len(_drain(io, 1)) == 1
-        io.send([can.Message(arbitration_id=0x100, data=b"\x30\x40", is_extended_id=False,
-                             timestamp=time.time())])
+        while time.time() < heard + 0.02:  # a gap the log must show
+            time.sleep(0.005)
+        # stamped as the loop stamps its frames: its own clock, seconds since the service started
+        io.send([can.Message(arbitration_id=0x100, data=b"\x30\x40", is_extended_id=False, timestamp=12.5)])
+        sent = time.time()
     finally:
         io.stop()
         crawler.shutdown()
         can_log.close()
-    read = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(path)]
-    assert read == [(0x200, b"\x10\x20"), (0x100, b"\x30\x40")]
+    received, tx = can.LogReader(path)
+    assert [(m.arbitration_id, bytes(m.data)) for m in (received, tx)] == [(0x200, b"\x10\x20"),
+                                                                           (0x100, b"\x30\x40")]
+    # on the received frames' (wall) clock, as it went out (.asc: relative times; 1 us resolution)
+    assert 0.0 < tx.timestamp - received.timestamp <= sent - heard + 1e-5
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
