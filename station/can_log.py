@@ -15,7 +15,7 @@ from pathlib import Path
 
 import can
 
-from vtrack.cli.errors import EXIT_ERROR, CliError
+from harness.errors import EXIT_ERROR, CliError
 
 WALL_CLOCK_MIN_S = 1e9  # 2001-09-09 in Unix time; no vehicle service runs that long
 

@@ -16,8 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from vtrack.cli.errors import EXIT_ERROR, EXIT_OK, EXIT_REFUSED, CliError
-from vtrack.cli.review import add_recording_arguments, recording_path
+from harness.errors import EXIT_ERROR, EXIT_OK, EXIT_REFUSED, CliError
+from station.review import add_recording_arguments, recording_path
 
 
 def add_parser(subparsers: Any) -> None:
@@ -49,10 +49,10 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from vtrack.cli.can_log import read_can_log
-    from vtrack.cli.mcap_file import write_mcap
-    from vtrack.cli.recording import read_recording
-    from vtrack.cli.ros2_topics import TOPICS, can_messages, nanoseconds, recording_messages, run_messages
+    from station.can_log import read_can_log
+    from station.mcap_file import write_mcap
+    from station.recording import read_recording
+    from station.ros2_topics import TOPICS, can_messages, nanoseconds, recording_messages, run_messages
 
     recording = read_recording(path)
     assert recording.t_first is not None and recording.t_last is not None  # read_recording refuses none

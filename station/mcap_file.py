@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from vtrack.cli.ros2_topics import Message
+from station.ros2_topics import Message
 
 CAN_FRAME = "can_msgs/msg/Frame"
 CAN_FRAME_MSG = """\

@@ -2,7 +2,7 @@
 the table of docs/recording.md, "In Foxglove and ROS 2".
 
 Messages are plain dicts in the field layout of the ROS 2 interfaces (common_interfaces, rcl_interfaces,
-tf2_msgs, ros2 can_msgs), for a ROS 2 serialiser (vtrack.cli.mcap_file). Frames follow REP-105: `odom` is the
+tf2_msgs, ros2 can_msgs), for a ROS 2 serialiser (station.mcap_file). Frames follow REP-105: `odom` is the
 world frame of the recording (REP-103, x forward at the start), `base_link` the vehicle centre (x forward,
 y left). Stamps are the vehicle's clock (`vehicle_time`, seconds since the service started) as a ROS time.
 Each topic's stream is in time order; `run_messages` merges them.
@@ -20,7 +20,7 @@ import numpy as np
 
 from firmware_protocol.codec import FrameError, decode_frame
 from firmware_protocol.messages import BridgeState, ImuAccel, ImuGyro, OdomPose
-from vtrack.cli.recording import Recording, Series
+from station.recording import Recording, Series
 
 ODOM = "odom"
 BASE_LINK = "base_link"

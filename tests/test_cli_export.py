@@ -22,11 +22,11 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from vtrack.cli.errors import CliError
-from vtrack.cli.main import main
-from vtrack.cli.mcap_file import CAN_FRAME, CAN_FRAME_MSG
-from vtrack.cli.recording import Recording, read_recording
-from vtrack.cli.ros2_topics import PATH_POSES_MAX, TOPICS
+from harness.errors import CliError
+from station.main import main
+from station.mcap_file import CAN_FRAME, CAN_FRAME_MSG
+from station.recording import Recording, read_recording
+from station.ros2_topics import PATH_POSES_MAX, TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_S = 3.0  # seconds of tracking: the demo's figure-eight onto sand, cut short
@@ -184,7 +184,7 @@ def test_a_recording_cut_by_sigkill_exports_what_was_written(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The real demo, paced by the wall clock, killed with SIGKILL while it records."""
     runs = tmp_path / "runs"
-    child = subprocess.Popen([sys.executable, "-m", "vtrack.cli.main", "demo", "--realtime", "--log-dir",
+    child = subprocess.Popen([sys.executable, "-m", "station.main", "demo", "--realtime", "--log-dir",
                               str(runs)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240.0
@@ -299,8 +299,8 @@ def test_the_vehicle_services_can_log_lines_up_with_its_recording(tmp_path: Path
     """vtrack-bridge --log-dir --can-log against vtrack-sim on udp_multicast: received frames carry the
     kernel's wall clock, sent ones the wall clock at sending; both land in vehicle time beside the
     recording's cycles (the first command to move, on the bus and in the recording)."""
-    from bridge.testbench import TOLERANT_SENSORS_TOML, Bench
     from firmware_protocol.codec import decode
+    from harness.testbench import TOLERANT_SENSORS_TOML, Bench
     from vtrack.paths import line
     from vtrack.payload import trajectory_to_payload
 
