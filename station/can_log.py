@@ -18,6 +18,10 @@ import can
 from harness.errors import EXIT_ERROR, CliError
 
 WALL_CLOCK_MIN_S = 1e9  # 2001-09-09 in Unix time; no vehicle service runs that long
+ROUNDING_NS = 2_000
+"""How far before the vehicle clock's start a wall stamp may land by rounding alone (a .log's microseconds,
+the offset's float resolution of 0.2 us at 1.8e9 s): such a frame is placed at 0, an earlier one is left out
+(a ROS time cannot be negative)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +40,7 @@ def read_can_log(path: Path, wall_offset_s: float | None) -> CanLog:
         raise CliError(f"--can-log {path}: no such file")
     frames: list[tuple[int, can.Message]] = []
     warnings: list[str] = []
-    wall = 0
+    wall = early = 0
     try:
         reader = can.LogReader(path)
     except (OSError, ValueError) as exc:
@@ -49,14 +53,21 @@ def read_can_log(path: Path, wall_offset_s: float | None) -> CanLog:
                     wall += 1
                     continue
                 t -= wall_offset_s
-            frames.append((round(t * 1e9), msg))
+            t_ns = round(t * 1e9)
+            if t_ns < -ROUNDING_NS:
+                early += 1
+                continue
+            frames.append((max(t_ns, 0), msg))
     except Exception as exc:  # python-can's readers raise what the parsing meets; the frames before it count
-        warnings.append(f"--can-log {path}: read up to frame {len(frames) + wall + 1}, which is malformed "
+        read = len(frames) + wall + early
+        warnings.append(f"--can-log {path}: read up to frame {read + 1}, which is malformed "
                         f"({type(exc).__name__}: {exc})")
     finally:
         reader.stop()
     if wall:
         warnings.append(f"--can-log {path}: {wall} frames stamped by the wall clock left out: the recording "
                         "has no wall-clock time to place them in vehicle time")
+    if early:
+        warnings.append(f"--can-log {path}: {early} frames from before the vehicle clock started left out")
     frames.sort(key=lambda f: f[0])
     return CanLog(frames, warnings)

@@ -23,6 +23,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from harness.errors import CliError
+from station.can_log import read_can_log
 from station.main import main
 from station.mcap_file import CAN_FRAME, CAN_FRAME_MSG
 from station.recording import Recording, read_recording
@@ -249,6 +250,24 @@ def test_wall_clock_stamps_of_received_frames_are_placed_in_vehicle_time(
     received = [t for t, _ in _read_rosbags(out)["/from_can_bus"]]
     expected = sorted(round(m.timestamp * 1e9) for m in can.LogReader(log) if m.is_rx)
     assert np.allclose(received, expected, rtol=0, atol=2e3)  # the .log's microseconds, at 1.8e9 s
+
+
+def test_frames_from_before_the_vehicle_clock_are_left_out_with_a_warning(
+        demo: tuple[Path, Path], tmp_path: Path) -> None:
+    """A wall stamp before the vehicle clock's start has no ROS time: left out and counted, not a traceback;
+    one within the offset's float rounding of the start is placed at 0."""
+    rrd, log = demo
+    offset = read_recording(rrd).wall_offset_s
+    assert offset is not None
+    first = next(iter(can.LogReader(log)))
+    wall = tmp_path / "early.log"
+    with can.Logger(wall) as writer:
+        for t in (offset - 1.0, offset - 2e-7, offset + 0.5):
+            writer.on_message_received(can.Message(timestamp=t, arbitration_id=first.arbitration_id,
+                                                   data=first.data, is_extended_id=first.is_extended_id))
+    read = read_can_log(wall, offset)
+    assert [t for t, _ in read.frames] == [0, 500_000_000]
+    assert read.warnings == [f"--can-log {wall}: 1 frames from before the vehicle clock started left out"]
 
 
 def test_bad_input_is_one_line_with_the_exit_code(
