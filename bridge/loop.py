@@ -255,13 +255,20 @@ class ControlLoop:
         self._estimate = estimate
         self._watch_bus(now)
         self._check_faults(now, estimate)
-        motion = Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega, estimate.v_l, estimate.v_r)
+        c = estimate.covariance
+        motion = Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega, estimate.v_l, estimate.v_r,
+                        (float(c[3, 3]), float(c[3, 4]), float(c[3, 5]), float(c[4, 4]), float(c[4, 5]),
+                         float(c[5, 5])))
         try:
             self._measured = virtual_robot(motion.v_ox, motion.v_oy, motion.omega, motion.v_r, motion.v_l)
         except UnobservableError:
             self._measured = None
+        source = self.strategy.source
+        if isinstance(source, PredictedParameters):  # the plan model learns and predicts from the plan
+            tracking = self.state is BridgeState.TRACKING and self.program is None
+            source.set_plan(self.trajectory if tracking else None, now - self._t_start)
         if estimate.status.converged:
-            self._robot = self.strategy.source.update(motion)
+            self._robot = source.update(motion)
         self._error = self._desired = None
         self._saturated = False
         if self.state is BridgeState.TRACKING:

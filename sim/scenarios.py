@@ -55,6 +55,35 @@ def _slope_line() -> Trajectory:
     return paths.line(3.0, SPEED)
 
 
+def _bend(sign: float, curvature: float, turn: float, ramp: float = 0.15) -> list[tuple[float, float]]:
+    """A bend turning by `turn` rad at `curvature`, entered and left through `ramp` m clothoids
+    (v^2 curvature / ramp <= 2.9 rad/s^2 at 0.3 m/s up to 4.8 1/m)."""
+    return [(ramp, sign * curvature), (turn / curvature - ramp, sign * curvature), (ramp, 0.0)]
+
+
+def _slalom() -> Trajectory:
+    """Tight (0.25 m) and gentle (1 m) bends of 90 deg in alternation, turning left and right."""
+    half, full = 0.25 * 3.14159, 0.5 * 3.14159
+    pieces = [(0.2, 0.0), *_bend(1.0, 4.0, half)]
+    for k, (sign, curvature) in enumerate(((-1.0, 1.0), (1.0, 4.0), (-1.0, 1.0), (1.0, 4.0), (-1.0, 1.0))):
+        pieces += _bend(sign, curvature, half if k == 4 else full)
+    return paths.from_curvature(pieces, SPEED)
+
+
+def _lobes() -> Trajectory:
+    """A figure-eight with unequal lobes: a 0.3 m circle to the left, then a 0.7 m circle to the right."""
+    two_pi = 2.0 * 3.141592653589793
+    return paths.from_curvature([(0.2, 0.0), *_bend(1.0, 1 / 0.3, two_pi), *_bend(-1.0, 1 / 0.7, two_pi)],
+                                SPEED)
+
+
+def _lawn_mower() -> Trajectory:
+    """Three 1.5 m passes joined by U-turns of two tight (0.2 m) corners 0.8 m apart at 0.4 m/s."""
+    points = [(0.0, 0.0), (1.5, 0.0), (1.5, 0.8), (0.0, 0.8), (0.0, 1.6), (1.5, 1.6)]
+    return paths.through_waypoints(points, 0.4, TrajectoryLimits.from_vehicle(DEFAULT_VEHICLE),
+                                   min_radius=0.2)
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
     """One scenario. The ground is `ground_map` when given, else the uniform preset `ground`."""
@@ -117,6 +146,10 @@ SCENARIOS: dict[str, Scenario] = {
                  _square, ground="packed_dirt"),
         Scenario("slope", "a 3 m straight run at 0.3 m/s across a 10 deg lateral slope of grass",
                  _slope_line, ground="grass", slope_deg=10.0),
+        Scenario("slalom", "tight and gentle 90 deg bends in alternation at 0.3 m/s on concrete", _slalom),
+        Scenario("lobes", "a figure-eight of a 0.3 m and a 0.7 m lobe at 0.3 m/s on concrete", _lobes),
+        Scenario("lawn-mower", "three 1.5 m passes joined by tight U-turns at 0.4 m/s on concrete",
+                 _lawn_mower),
         Scenario("demo", "a 2 m figure-eight at 0.3 m/s from concrete onto sand, CoG 0.03 m forward",
                  _figure_eight, make_ground_map=lambda: GroundMap.load("concrete_to_sand"), cog_offset=0.03),
     )

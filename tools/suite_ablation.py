@@ -70,6 +70,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--conditions", nargs="+")
     parser.add_argument("--max-conditions", type=int)
     parser.add_argument("--seeds", type=int, default=3)
@@ -80,7 +81,7 @@ def main() -> int:
     parser.add_argument("--tables", action="store_true",
                         help="also print each variant's suite tables and targets (with the references)")
     args = parser.parse_args()
-    conditions = select_conditions(args.conditions, args.max_conditions)
+    conditions = select_conditions(args.conditions, args.max_conditions, args.suite)
     started = time.perf_counter()
     if args.reference is not None:
         names = {c.name for c in conditions}
@@ -109,8 +110,8 @@ def main() -> int:
         )
         print(rows[-1], flush=True)
         if args.tables:
-            print(f"\n### {label}\n\n{suite_markdown(table)}\n\n{targets_markdown(suite_targets(table))}\n",
-                  flush=True)
+            checks = targets_markdown(suite_targets(table, args.suite))
+            print(f"\n### {label}\n\n{suite_markdown(table)}\n\n{checks}\n", flush=True)
     eq6 = table["eq6"]
     print(
         f"\n{len(conditions)} conditions x {args.seeds} seeds, {time.perf_counter() - started:.0f} s; "

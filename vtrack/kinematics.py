@@ -47,7 +47,8 @@ class VirtualRobot:
 @dataclass(frozen=True, slots=True)
 class Motion:
     """One measurement of body motion: time (s), velocity of the vehicle centre O in the body frame
-    (m/s), yaw rate (rad/s, CCW positive) and belt speeds (m/s, forward positive)."""
+    (m/s), yaw rate (rad/s, CCW positive) and belt speeds (m/s, forward positive); `covariance`, when the
+    estimator gives it, of (v_ox, v_oy, omega) as (S_xx, S_xy, S_xw, S_yy, S_yw, S_ww)."""
 
     t: float
     v_ox: float
@@ -55,6 +56,7 @@ class Motion:
     omega: float
     v_l: float
     v_r: float
+    covariance: tuple[float, float, float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         _require_finite(t=self.t, v_ox=self.v_ox, v_oy=self.v_oy, omega=self.omega,
@@ -82,6 +84,33 @@ def virtual_robot(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: float
         y=(2.0 * v_ox - v_r - v_l) / (2.0 * omega),
         tread=(v_r - v_l) / omega,
     )
+
+
+def eq6_covariance(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: float,
+                   velocity_cov: tuple[float, float, float, float, float, float],
+                   belt_variance: float) -> tuple[float, float, float, float, float, float]:
+    """Covariance of the virtual robot (x_o', y_o', T') that paper Eq. 6 measures, to first order: J S J^T
+    with J the Jacobian of Eq. 6 w.r.t. (v_ox, v_oy, omega, v_r, v_l) and S the estimator's covariance of
+    (v_ox, v_oy, omega), `velocity_cov` = (S_xx, S_xy, S_xw, S_yy, S_yw, S_ww), beside independent belt
+    speeds of variance `belt_variance` each. Returns (C_xx, C_xy, C_xT, C_yy, C_yT, C_TT) (m^2).
+    omega must be nonzero (the virtual robot is unobservable at omega = 0)."""
+    if omega == 0.0:
+        raise UnobservableError("Eq. 6's covariance needs a nonzero yaw rate")
+    sxx, sxy, sxw, syy, syw, sww = velocity_cov
+    inv = 1.0 / omega
+    x, y, tread = -v_oy * inv, (2.0 * v_ox - v_r - v_l) * 0.5 * inv, (v_r - v_l) * inv
+    # rows of J over (v_ox, v_oy, omega); the belts: dy/dv_r = dy/dv_l = -1/(2w), dT/dv_r = -dT/dv_l = 1/w
+    jx = (0.0, -inv, -x * inv)
+    jy = (inv, 0.0, -y * inv)
+    jt = (0.0, 0.0, -tread * inv)
+    s = ((sxx, sxy, sxw), (sxy, syy, syw), (sxw, syw, sww))
+
+    def quad(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
+        return sum(a[i] * s[i][j] * b[j] for i in range(3) for j in range(3) if a[i] and b[j])
+
+    belts = belt_variance * inv * inv
+    return (quad(jx, jx), quad(jx, jy), quad(jx, jt), quad(jy, jy) + 0.5 * belts, quad(jy, jt),
+            quad(jt, jt) + 2.0 * belts)
 
 
 def robot_speeds(v_r: float, v_l: float, tread: float) -> tuple[float, float]:

@@ -1,4 +1,5 @@
-"""Generators of desired trajectories: line, circle, figure-eight, S-curve, timed path through waypoints.
+"""Generators of desired trajectories: line, circle, figure-eight, S-curve, timed path through waypoints,
+and a path given by its curvature profile (slaloms, figure-eights with unequal lobes).
 
 Each builds the geometry densely in arc length (position, heading, curvature kappa), chooses a speed
 profile along it (cruise speed capped by the limits, ramps from and to v_min under an acceleration
@@ -173,6 +174,30 @@ def through_waypoints(points: Sequence[Sequence[float]], speed: float, limits: T
     cap = np.minimum(piece_speed[piece], piece_speed[after])
     return _timed(s, x, y, theta, kappa, np.minimum(speed, cap), dt=dt, start=start,
                   v_min=v_min, accel=accel, limits=limits)
+
+
+def from_curvature(pieces: Sequence[tuple[float, float]], speed: float, dt: float = 0.01, *,
+                   start: Pose2D = ORIGIN, v_min: float = DEFAULT_V_MIN, accel: float = DEFAULT_ACCEL,
+                   limits: TrajectoryLimits | None = None) -> Trajectory:
+    """A path by its curvature profile: pieces (length m, curvature 1/m at the piece's end), the
+    curvature linear in arc length over each piece from the previous piece's end value (0 at the start):
+    a piece with the same end value as the last is an arc or a straight, another a clothoid. Lets a
+    test ask for tight and gentle turns in fast alternation with bounded yaw acceleration."""
+    if not pieces:
+        raise TrajectoryError("a curvature path needs at least one piece")
+    lengths = np.array([p[0] for p in pieces], dtype=float)
+    ends = np.array([p[1] for p in pieces], dtype=float)
+    if not (np.all(np.isfinite(lengths)) and np.all(lengths > 0.0) and np.all(np.isfinite(ends))):
+        raise TrajectoryError(f"curvature path pieces need finite lengths > 0 and finite curvatures, "
+                              f"got {list(pieces)!r}")
+    knots_s = np.concatenate(([0.0], np.cumsum(lengths)))
+    knots_k = np.concatenate(([0.0], ends))
+    s = _grid_through(knots_s)
+    kappa = np.interp(s, knots_s, knots_k)
+    theta = _integral(kappa, s)
+    x, y = _displacements(theta, s)
+    return _timed(s, x, y, theta, kappa, speed, dt=dt, start=start, v_min=v_min, accel=accel,
+                  limits=limits)
 
 
 def _fit_corner(k: int, turn: float, room: float, wanted: float, smallest: float,

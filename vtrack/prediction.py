@@ -35,7 +35,8 @@ from dataclasses import dataclass
 from vtrack.ar import IntegratedAR
 from vtrack.covariance_matching import matched_noise_scale
 from vtrack.errors import VtrackError, require_positive
-from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
+from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
+from vtrack.plan_model import MIN_SPEED, PlanModel, PlanPoint, Seed
 from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
 
 
@@ -80,6 +81,17 @@ class PredictorConfig:
     # A level linear in |w| (LevelFilter's slope): the slope's prior std, rad per rad/s (0: a constant level)
     level_slope_std: float = 0.0
     calibrated_prior: bool = False  # start from the configured [fixed] robot instead of the gauge robot
+    # The plan model (vtrack.plan_model, issue 22): the parameters as a function of the curvature the
+    # desired trajectory asks for, learnt online; the sphere-AR models follow what it leaves (module doc).
+    plan_model: bool = True
+    plan_forgetting: float = 0.998  # effective window 500 turning samples = 5 s at 100 Hz
+    plan_prior_std: float = 0.05  # m, the seed's std at each knot (gauge robot, or the radius table)
+    plan_lead_s: float = 0.0  # the controller's parameters are for the plan this far ahead (s)
+    plan_delay_s: float = 0.05  # the measured motion follows the plan this late (drives, estimator) (s)
+    plan_residual: bool = True  # the sphere-AR models follow the residual (False: the plan model alone)
+    # Weigh each sample by the estimator's covariance carried through Eq. 6 (False: level_noise / |w|)
+    eq6_covariance: bool = True
+    belt_noise: float = 0.002  # m/s, std of a measured belt speed (the encoders), for Eq. 6's covariance
 
     def __post_init__(self) -> None:
         if not isinstance(self.order, int) or self.order < 1:
@@ -89,7 +101,14 @@ class PredictorConfig:
         if not isinstance(self.horizon_steps, int) or self.horizon_steps < 0:
             raise VtrackError(f"predictor horizon_steps must be an integer >= 0, got {self.horizon_steps!r}")
         require_positive("predictor", {name: getattr(self, name) for name in (
-            "min_information", "x_bound", "y_bound", "omega_min", "level_drift")})
+            "min_information", "x_bound", "y_bound", "omega_min", "level_drift", "plan_prior_std",
+            "belt_noise")})
+        if not (0.0 < self.plan_forgetting <= 1.0):
+            raise VtrackError(f"predictor plan_forgetting must lie in (0, 1], got {self.plan_forgetting!r}")
+        for name in ("plan_lead_s", "plan_delay_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 2.0):
+                raise VtrackError(f"predictor {name} must lie in [0, 2] s, got {value!r}")
         if not (math.isfinite(self.noise_scale_max) and self.noise_scale_max >= 1.0
                 and math.isfinite(self.noise_window) and self.noise_window >= 1.0):
             raise VtrackError(f"predictor noise_scale_max and noise_window must be finite and >= 1, got "
@@ -275,11 +294,15 @@ class LevelFilter:
 class SphereArPredictor:
     """The paper's prediction of the virtual robot: sphere projection and AR models (Section 4)."""
 
-    def __init__(self, config: PredictorConfig, initial: VirtualRobot) -> None:
+    def __init__(self, config: PredictorConfig, initial: VirtualRobot, *, seed: Seed | None = None) -> None:
+        """`seed`: the plan model's seed (a radius table by signed path curvature), else `initial`."""
         if initial.tread <= 0.0:
             raise VtrackError(f"initial virtual robot needs a tread > 0 to steer, got {initial.tread!r} m")
         self._config = config
         self._initial = initial
+        self._plan_model = (PlanModel(initial if seed is None else seed, forgetting=config.plan_forgetting,
+                                      prior_std=config.plan_prior_std) if config.plan_model else None)
+        self._plan: PlanPoint | None = None
         self._track = SphereTrack()
         self._beta = IntegratedAR(config.order, config.forgetting)
         self._gamma = IntegratedAR(config.order, config.forgetting)
@@ -316,15 +339,36 @@ class SphereArPredictor:
         """Standard deviations (m) of the predicted x_o', y_o', T' from the level filters' (the sphere
         coordinates' spread carried through Eq. 21 and T' = cot(phi) to first order); None without the
         filters or before each coordinate has had a sample. The predictor's quality figure."""
-        if not self._levels:
+        model = self._plan_model
+        if not self._levels and model is None:
             return None
-        sg, sb, sp = (self._levels[m, self._direction].std for m in (self._gamma, self._beta, self._phi))
+        if self._levels:
+            sg, sb, sp = (self._levels[m, self._direction].std for m in (self._gamma, self._beta, self._phi))
+        else:
+            sg = sb = sp = 0.0
         if not all(math.isfinite(v) for v in (sg, sb, sp)):
-            return None
+            if model is None:
+                return None
+            sg = sb = sp = 0.0
         robot = self._predicted
-        cos_beta = max(abs(math.cos(self._beta_hat)), 1e-3)
-        return (sg * (1.0 + math.tan(self._gamma_hat) ** 2) / cos_beta, sb * (1.0 + robot.y * robot.y),
-                sp * (1.0 + robot.tread * robot.tread))
+        beta, gamma = self._beta_hat + self._base[0], self._gamma_hat + self._base[1]
+        cos_beta = max(abs(math.cos(beta)), 1e-3)
+        level = (sg * (1.0 + math.tan(gamma) ** 2) / cos_beta, sb * (1.0 + robot.y * robot.y),
+                 sp * (1.0 + robot.tread * robot.tread))
+        if model is None:
+            return level
+        spread = model.std(self._kappa_ahead)
+        return tuple(math.hypot(a, b) for a, b in zip(level, spread, strict=True))  # type: ignore[return-value]
+
+    @property
+    def plan_model(self) -> PlanModel | None:
+        """The plan model (None when switched off), for tests and logging."""
+        return self._plan_model
+
+    def set_plan(self, plan: PlanPoint | None) -> None:
+        """What the desired trajectory asks for this cycle (None: no plan, e.g. not tracking); the next
+        `update` learns with plan.now and predicts for plan.ahead."""
+        self._plan = plan
 
     @property
     def sphere(self) -> tuple[float, float]:
@@ -341,6 +385,12 @@ class SphereArPredictor:
             model.reset()
         for level in self._levels.values():
             level.reset()
+        if self._plan_model is not None:
+            self._plan_model.reset()
+        self._plan = None
+        self._kappa_ahead = 0.0
+        # (beta, gamma, phi) of the plan model's robot this cycle: the AR series are residuals about it
+        self._base = (0.0, 0.0, 0.0)
         self._measured: VirtualRobot | None = None
         self._predicted = self._initial
         init = self._initial
@@ -349,6 +399,8 @@ class SphereArPredictor:
         self._initial_sphere = to_lonlat(_unit((init.x, init.y, 1.0)))
         self._beta_hat, self._gamma_hat = self._initial_sphere
         self._phi_hat = math.atan2(1.0, init.tread)
+        if self._plan_model is not None:  # residuals about the model, which starts at the initial robot
+            self._beta_hat = self._gamma_hat = self._phi_hat = 0.0
         self._phi_last: float | None = None
         self._sphere_fed = False
         self._direction = 1
@@ -365,6 +417,7 @@ class SphereArPredictor:
         fed = False
         informative = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) >= cfg.min_information
         turning = abs(omega) >= cfg.omega_min
+        ahead = self._learn_plan(motion, h, turning) if self._plan_model is not None else None
         self._u = abs(omega)
         if turning and cfg.level_per_direction and (omega > 0.0) != (self._direction > 0):
             self._turn_direction(1 if omega > 0.0 else -1)
@@ -376,21 +429,68 @@ class SphereArPredictor:
             self._restart(self._beta)
             self._restart(self._gamma)
         if turning:
-            phi = self._feed_tread(tread_angle(v_r, v_l, omega), math.hypot(v_r - v_l, omega))
+            phi = self._feed_tread(tread_angle(v_r, v_l, omega) - self._base[2], math.hypot(v_r - v_l, omega))
             self._phi_hat = self._phi.predict(k) if k else phi
             fed = True
         elif self._phi_last is not None:
             self._phi_last = None
             self._restart(self._phi)
-        if fed:
-            gamma = max(-math.pi / 2, min(math.pi / 2, self._gamma_hat))
-            x, y = reconstruct(self._beta_hat, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
-            self._predicted = VirtualRobot(x, y, tread_from_angle(self._phi_hat, cfg.tread_bounds))
+        if ahead is not None:  # every cycle: the plan knows the coming turn even while driving straight
+            if not cfg.plan_residual:
+                self._predicted = self._bounded(ahead)
+                return self._predicted
+            base = _coordinates(ahead)
+            self._predicted = self._robot_at(base[0] + self._beta_hat, base[1] + self._gamma_hat,
+                                             base[2] + self._phi_hat)
+        elif fed:
+            self._predicted = self._robot_at(self._beta_hat, self._gamma_hat, self._phi_hat)
         return self._predicted
 
+    def _robot_at(self, beta: float, gamma: float, phi: float) -> VirtualRobot:
+        """The virtual robot at sphere coordinates (beta, gamma) (Eq. 21) and tread angle phi, bounded."""
+        cfg = self._config
+        gamma = max(-math.pi / 2, min(math.pi / 2, gamma))
+        x, y = reconstruct(beta, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
+        return VirtualRobot(x, y, tread_from_angle(phi, cfg.tread_bounds))
+
+    def _bounded(self, robot: VirtualRobot) -> VirtualRobot:
+        cfg = self._config
+        low, high = cfg.tread_bounds
+        return VirtualRobot(max(-cfg.x_bound, min(cfg.x_bound, robot.x)),
+                            max(-cfg.y_bound, min(cfg.y_bound, robot.y)), max(low, min(high, robot.tread)))
+
+    def _learn_plan(self, motion: Motion, h: tuple[float, float, float], turning: bool) -> VirtualRobot:
+        """Feed the plan model with this cycle's motion at the curvature it followed (the plan's, else the
+        measured one), set the residuals' base to the model there; return the model's robot for the
+        curvature ahead."""
+        model = self._plan_model
+        assert model is not None
+        cfg = self._config
+        plan = self._plan
+        if plan is not None:
+            now, ahead = plan.now, plan.ahead
+        else:
+            now = ahead = motion.omega / motion.v_ox if abs(motion.v_ox) >= MIN_SPEED else 0.0
+        if turning:
+            omega = motion.omega
+            cov = motion.covariance
+            if cfg.eq6_covariance and cov is not None:
+                c = eq6_covariance(motion.v_ox, motion.v_oy, omega, motion.v_r, motion.v_l, cov,
+                                   cfg.belt_noise * cfg.belt_noise)
+                variances = (c[0], c[3], c[5])
+            else:
+                v = (cfg.level_noise or 0.005) ** 2 / (omega * omega)
+                variances = (v, v, v)
+            model.update(now, omega, h[0], h[1], motion.v_r - motion.v_l, variances)
+        self._base = _coordinates(model.at(now))
+        self._kappa_ahead = ahead
+        return model.at(ahead)
+
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
-        """Feed the sphere models and update the predicted (beta, gamma)."""
+        """Feed the sphere models and update the predicted (beta, gamma) (residuals about the plan model's
+        when there is one)."""
         beta, gamma = self._track.update(h)
+        beta, gamma = beta - self._base[0], gamma - self._base[1]
         information = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
         self._sphere_fed = True
         gamma = self._feed(self._gamma, gamma, information)
@@ -431,6 +531,12 @@ class SphereArPredictor:
         self._direction = direction
         for model in (self._beta, self._gamma, self._phi):
             self._restart(model)
+
+
+def _coordinates(robot: VirtualRobot) -> tuple[float, float, float]:
+    """(beta, gamma, phi) of a virtual robot: its point on the sphere (Eq. 19) and its tread angle."""
+    beta, gamma = to_lonlat(_unit((robot.x, robot.y, 1.0)))
+    return beta, gamma, math.atan2(1.0, robot.tread)
 
 
 def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:

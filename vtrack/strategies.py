@@ -20,7 +20,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -29,8 +29,10 @@ from vtrack.errors import VtrackError, require_positive
 from vtrack.icr_ekf import IcrEkf, IcrEkfConfig
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
+from vtrack.plan_model import plan_point
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.pure_pursuit import RegulatedPurePursuit
+from vtrack.trajectory import Trajectory
 from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
 
 STRATEGY_NAMES = ("naive", "pure-pursuit", "fixed", "ekf-icr", "predicted", "oracle")
@@ -209,6 +211,20 @@ class RadiusTable:
         return VirtualRobot(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.tread + f * (b.tread - a.tread))
 
 
+    def by_path_curvature(self, gauge: float) -> Callable[[float], VirtualRobot]:
+        """The table as a function of the path curvature omega / V of the virtual centre that a turn at
+        belt curvature kappa_b = 2 (v_r - v_l) / (B (v_r + v_l)) drives: omega / V = kappa_b B / T' (Eq. 5);
+        the plan model's seed (issue 22). Two fixed-point steps of kappa_b = kappa T' / B."""
+
+        def at(kappa: float) -> VirtualRobot:
+            robot = self.at(0.0)
+            for _ in range(2):
+                robot = self.at(kappa * robot.tread / gauge)
+            return robot
+
+        return at
+
+
 class TableParameters(_DriftTracking):
     """"fixed" with a calibration's RadiusTable: the robot at the curvature the measured belts command."""
 
@@ -239,6 +255,13 @@ class PredictedParameters(_DriftTracking):
 
     def update(self, motion: Motion) -> VirtualRobot:
         return self._track(motion, self.predictor.update(motion))
+
+    def set_plan(self, trajectory: Trajectory | None, t: float = 0.0) -> None:
+        """The desired trajectory being tracked and its time this cycle (None: not tracking), for the
+        predictor's plan model (issue 22)."""
+        cfg = self.predictor.config
+        self.predictor.set_plan(None if trajectory is None or not cfg.plan_model
+                                else plan_point(trajectory, t, cfg.plan_lead_s, cfg.plan_delay_s))
 
     def reset(self) -> None:
         self.predictor.reset()
@@ -364,7 +387,8 @@ def make_strategy(name: str, vehicle: VehicleParams, *, fixed_robot: VirtualRobo
     elif name == "predicted":
         config = predictor or PredictorConfig(**bounds)
         start = fixed_robot if config.calibrated_prior and fixed_robot is not None else prior
-        source = PredictedParameters(SphereArPredictor(config, start), tracker)
+        seed = None if table is None else table.by_path_curvature(vehicle.gauge)
+        source = PredictedParameters(SphereArPredictor(config, start, seed=seed), tracker)
     else:
         source = OracleParameters(gauge_robot, **bounds, drift=tracker)
     controller: Controller

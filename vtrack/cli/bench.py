@@ -53,9 +53,11 @@ def add_parser(subparsers: Any) -> None:
                         help="cap each run at S simulated seconds after the upload (quick looks)")
     parser.add_argument("--suite", metavar="NAME",
                         help="instead of the scenarios: a robustness suite (robust: a designed sample of "
-                             "grounds, crawlers, noise, lags, latencies, gyro bias; docs/benchmark.md)")
+                             "grounds, crawlers, noise, lags, latencies, gyro bias; hard: conditions "
+                             "where the parameters move fastest, for telling the parameter sources apart; "
+                             "docs/benchmark.md)")
     parser.add_argument("--conditions", nargs="+", metavar="NAME",
-                        help="with --suite: only these conditions (r01, r02, ...)")
+                        help="with --suite: only these conditions (r01, r02, ... or h01, ...)")
     parser.add_argument("--max-conditions", type=int, metavar="N",
                         help="with --suite: only the first N conditions of the design (quick looks)")
     parser.add_argument("--predictor", nargs="+", metavar="FIELD=VALUE",

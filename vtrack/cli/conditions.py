@@ -39,6 +39,9 @@ _CHANGE_BOXES: dict[str, tuple[float, float, float, float]] = {
     "figure-eight": (0.3, -50.0, 50.0, 50.0),  # the demo's map: sand under the first lobe
     "s-curve": (1.5, -50.0, 50.0, 50.0),  # sand from half-way along
     "square": (-50.0, 0.75, 50.0, 50.0),  # sand over the far half (second and third legs)
+    "lobes": (-50.0, 0.3, 50.0, 50.0),  # sand over the tight lobe's far half: the ground changes mid-turn
+    "slalom": (2.4, -50.0, 50.0, 50.0),  # sand from the middle of the third bend (a tight one)
+    "lawn-mower": (1.3, -50.0, 50.0, 50.0),  # sand under the first U-turn, from its first corner
 }
 FACTORS: dict[str, tuple[Any, ...]] = {
     "scenario": ("figure-eight", "square", "s-curve"),
@@ -66,6 +69,7 @@ class Condition:
     scenario: str
     ground: str = "concrete"
     plant: str = "wong"
+    plant_table: str | None = None  # the table plant's table (sim/plants/), None: the default one
     crawler: str = "default"
     cog_offset: float = 0.0  # m, + forward
     noise_scale: float = 1.0  # times the simulator's default sensor noise
@@ -121,7 +125,7 @@ class Condition:
         )
         drive = dataclasses.replace(CRAWLERS[self.crawler][1], lag_tau=self.drive_lag_s)
         return SimConfig(vehicle=self.vehicle(), ground_map=self.ground_map(), seed=seed, noise=noise,
-                         drive=drive, plant=self.plant)
+                         drive=drive, plant=self.plant, plant_table=self.plant_table)
 
     def bridge_config(self) -> BridgeConfig:
         """The vehicle service's configuration: the defaults, with this crawler's vehicle file laid over."""
@@ -137,6 +141,27 @@ def _bridge_config(crawler: str) -> BridgeConfig:
     config = default_config() if path is None else load_config(path)
     return dataclasses.replace(config, sensors=dataclasses.replace(config.sensors,
                                                                    pose_latency_s=SERVICE_POSE_LATENCY_S))
+
+
+STEEP_TABLE = "steep"
+"""The plant table whose slips grow steeply with the turn rate (sim/plants/steep.csv)."""
+HARD_CONDITIONS: tuple[Condition, ...] = (
+    Condition("h01", "figure-eight", plant="table", plant_table=STEEP_TABLE),
+    Condition("h02", "slalom", plant="table", plant_table=STEEP_TABLE),
+    Condition("h03", "lobes", "dry_sand", plant="table", plant_table=STEEP_TABLE),
+    Condition("h04", "lawn-mower", "grass", plant="table", plant_table=STEEP_TABLE),
+    Condition("h05", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE),
+    Condition("h06", "slalom", "dry_sand", cog_offset=0.03),
+    Condition("h07", "lobes", "dry_sand", cog_offset=0.03),
+    Condition("h08", "figure-eight", CHANGE_GROUND, crawler="large"),
+    Condition("h09", "lawn-mower", "dry_sand", crawler="large"),
+    Condition("h10", "slalom", "grass", crawler="large"),
+    Condition("h11", "square", "dry_sand", plant="table", plant_table=STEEP_TABLE, crawler="large"),
+    Condition("h12", "slalom", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, crawler="large"),
+)
+"""The hard suite's candidate conditions: where the parameters move fastest (steep slip trends, fast
+alternation of tight and gentle turns, the ground changing mid-turn, the 0.40 m crawler), with the
+simulator's default sensors, so that what separates the sources is their parameters, not the estimator."""
 
 
 def calibration_condition(crawler: str) -> Condition:

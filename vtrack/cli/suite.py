@@ -27,19 +27,27 @@ from tqdm import tqdm
 
 from vtrack.cli.benchreport import TargetCheck, targets_markdown, write_json
 from vtrack.cli.benchrun import CALIBRATION_SEED, Pool, RunOutcome, RunSpec, calibrate, failed_record, run_one
-from vtrack.cli.conditions import Condition, calibration_condition, robust_design
+from vtrack.cli.conditions import HARD_CONDITIONS, Condition, calibration_condition, robust_design
 from vtrack.cli.errors import EXIT_REFUSED, CliError
 
-SUITES = ("robust",)
+SUITES = ("robust", "hard")
 DEFAULT_SEEDS = 3
 PARAMETERS = (("x_rms_m", "x_o'"), ("y_rms_m", "y_o'"), ("tread_rms_m", "T'"))
 Record = dict[str, Any]
 
 
-def select_conditions(names: Sequence[str] | None, max_conditions: int | None) -> list[Condition]:
-    """The design's conditions named (all when none), at most `max_conditions` of them (the first);
+def suite_conditions(suite: str) -> tuple[Condition, ...]:
+    """The conditions of the suite called `suite` (one of SUITES)."""
+    if suite not in SUITES:
+        raise CliError(f"unknown suite {suite!r}; valid suites: {', '.join(SUITES)}", EXIT_REFUSED)
+    return robust_design() if suite == "robust" else HARD_CONDITIONS
+
+
+def select_conditions(names: Sequence[str] | None, max_conditions: int | None,
+                      suite: str = "robust") -> list[Condition]:
+    """The suite's conditions named (all when none), at most `max_conditions` of them (the first);
     unknown names list the valid ones."""
-    design = robust_design()
+    design = suite_conditions(suite)
     by_name = {c.name: c for c in design}
     if names:
         wanted = [n for item in names for n in item.split(",") if n]
@@ -47,7 +55,7 @@ def select_conditions(names: Sequence[str] | None, max_conditions: int | None) -
         if unknown:
             raise CliError(
                 f"unknown condition {', '.join(map(repr, unknown))}; valid conditions of the "
-                f"robust suite: {', '.join(by_name)}",
+                f"{suite} suite: {', '.join(by_name)}",
                 EXIT_REFUSED,
             )
         chosen = [by_name[n] for n in dict.fromkeys(wanted)]
@@ -62,9 +70,7 @@ def select_conditions(names: Sequence[str] | None, max_conditions: int | None) -
 
 def run_suite(args: argparse.Namespace, controllers: list[str]) -> int:
     """Run the suite named args.suite and print its tables (and write --json)."""
-    if args.suite not in SUITES:
-        raise CliError(f"unknown suite {args.suite!r}; valid suites: {', '.join(SUITES)}", EXIT_REFUSED)
-    conditions = select_conditions(args.conditions, args.max_conditions)
+    conditions = select_conditions(args.conditions, args.max_conditions, args.suite)
     seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS
     if seeds < 1 or args.workers < 1:
         raise CliError(f"--seeds and --workers must be >= 1, got {seeds} and {args.workers}", EXIT_REFUSED)
@@ -74,12 +80,16 @@ def run_suite(args: argparse.Namespace, controllers: list[str]) -> int:
     wall = time.perf_counter() - started
     table = summarise_suite(records, controllers)
     sim_time = sum(r["sim_time_s"] or 0.0 for r in records)
-    print(f"\n## Robustness suite: {len(conditions)} conditions x {len(controllers)} controllers x "
-          f"{seeds} seeds")
+    print(f"\n## {args.suite.capitalize()} suite: {len(conditions)} conditions x {len(controllers)} "
+          f"controllers x {seeds} seeds")
     print("\nEach condition's RMS is the mean over its seeds; a ratio compares two controllers in the same "
           "condition (conditions where the reference failed are left out of its ratios).\n")
     print(suite_markdown(table))
-    checks = suite_targets(table)
+    gaps = condition_markdown(records, controllers)
+    if gaps:
+        print("\nPer condition, RMS [cm] (mean over seeds) and the ratios that show how hard it is:\n")
+        print(gaps)
+    checks = suite_targets(table, args.suite)
     if checks:
         print("\n## Targets\n")
         print(targets_markdown(checks))
@@ -363,8 +373,8 @@ def _json_ready(value: Any) -> Any:
     return value
 
 
-def suite_targets(table: Mapping[str, Any]) -> list[TargetCheck]:
-    """Issue 12's targets for `predicted` in the suite."""
+def suite_targets(table: Mapping[str, Any], suite: str = "robust") -> list[TargetCheck]:
+    """Issue 22's targets for `predicted` in the suite (the robust one keeps issue 12's bound on naive)."""
     rows = table["controllers"]
     p = rows.get("predicted")
     if p is None:
@@ -377,10 +387,13 @@ def suite_targets(table: Mapping[str, Any]) -> list[TargetCheck]:
             where = f" ({stats['worst_condition']})" if which == "worst" else ""
             checks.append(TargetCheck(text, f"{_x(stats[which])}{where}", stats[which] <= limit))
 
-    ratio("ekf-icr", "median", 1.0, "predicted / ekf-icr median <= 1.0")
-    ratio("ekf-icr", "worst", 1.15, "predicted / ekf-icr worst <= 1.15")
-    ratio("oracle", "median", 1.2, "predicted / oracle median <= 1.2")
-    ratio("oracle", "worst", 1.5, "predicted / oracle worst <= 1.5")
+    if suite == "hard":
+        ratio("ekf-icr", "median", 0.85, "predicted / ekf-icr median <= 0.85")
+        ratio("ekf-icr", "worst", 1.0, "predicted / ekf-icr worst <= 1.0")
+        return checks
+    ratio("ekf-icr", "median", 0.97, "predicted / ekf-icr median <= 0.97")
+    ratio("ekf-icr", "worst", 1.10, "predicted / ekf-icr worst <= 1.10")
+    ratio("oracle", "median", 1.03, "predicted / oracle median <= 1.03")
     ratio("naive", "worst", 0.5, "predicted / naive <= 0.5 in every condition")
     if "eq6" in table:
         for key, label in (("x_rms_m", "x_o'"), ("tread_rms_m", "T'")):
@@ -393,3 +406,22 @@ def suite_targets(table: Mapping[str, Any]) -> list[TargetCheck]:
                 )
             )
     return checks
+
+
+def condition_markdown(records: Sequence[Record], controllers: Sequence[str]) -> str:
+    """One row per condition: each controller's RMS and the ratios oracle / ekf-icr (how far ahead the
+    oracle is: how much a parameter source can gain), predicted / ekf-icr and predicted / oracle;
+    empty without an oracle and an ekf-icr."""
+    if "oracle" not in controllers or "ekf-icr" not in controllers:
+        return ""
+    rms = _Grid.of(records, "rms_m")
+    conditions = list(dict.fromkeys(r["condition"]["name"] for r in records))
+    pairs = [("oracle", "ekf-icr")] + ([("predicted", "ekf-icr"), ("predicted", "oracle")]
+                                       if "predicted" in controllers else [])
+    head = ["condition", *controllers, *(f"{a} / {b}" for a, b in pairs)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c in conditions:
+        cells = [c, *(_cm(rms.mean(c, k)) for k in controllers),
+                 *(_x(_ratio(rms.mean(c, a), rms.mean(c, b))) for a, b in pairs)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,160 @@
+"""The plan model (vtrack.plan_model) against known ground truth, Eq. 6's covariance against Monte Carlo,
+and the predictor using the plan: the parameters of the coming turn before the turn."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vtrack import paths
+from vtrack.errors import VtrackError
+from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
+from vtrack.plan_model import KNOTS, PlanModel, PlanPoint, curvature_of, plan_point
+from vtrack.prediction import PredictorConfig, SphereArPredictor
+from vtrack.strategies import RadiusTable
+
+GAUGE = 0.25
+
+
+def true_robot(kappa: float) -> VirtualRobot:
+    """A crawler whose parameters grow steeply with |kappa|, mirrored for right turns (y_o' changes sign)."""
+    k = min(abs(kappa), KNOTS[-1])
+    return VirtualRobot(0.01 + 0.01 * k, math.copysign(0.004 * k * k, -kappa), GAUGE * (1.1 + 0.1 * k))
+
+
+def turning_sample(robot: VirtualRobot, v: float, omega: float, rng: np.random.Generator,
+                   sigma: float) -> tuple[float, float, float, float, float]:
+    """(v_ox, v_oy, omega, v_r, v_l) of a body moving as `robot` (paper Eq. 5), with noise on v_ox, v_oy."""
+    v_r, v_l = v + 0.5 * omega * robot.tread, v - 0.5 * omega * robot.tread
+    v_ox = 0.5 * (v_r + v_l) + robot.y * omega
+    v_oy = -robot.x * omega
+    return v_ox + sigma * rng.standard_normal(), v_oy + sigma * rng.standard_normal(), omega, v_r, v_l
+
+
+def feed(model: PlanModel, kappas: np.ndarray, rng: np.random.Generator, sigma: float) -> None:
+    for kappa in kappas:
+        omega = 0.3 * kappa
+        if abs(omega) < 0.05:
+            continue
+        v_ox, v_oy, _, v_r, v_l = turning_sample(true_robot(kappa), 0.3, omega, rng, sigma)
+        var = sigma * sigma / (omega * omega)
+        model.update(kappa, omega, -v_oy, v_ox - 0.5 * (v_r + v_l), v_r - v_l, (var, var, var))
+
+
+def test_the_plan_model_learns_a_known_curvature_dependence_without_bias() -> None:
+    rng = np.random.default_rng(1)
+    model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=1.0, prior_std=0.1)
+    feed(model, rng.uniform(-5.0, 5.0, 20_000), rng, sigma=0.002)
+    for kappa in (-4.0, -2.0, -1.0, 1.0, 2.0, 3.0, 4.0):
+        truth, got = true_robot(kappa), model.at(kappa)
+        # piecewise linear between knots: exact at knots, within the curvature's interpolation error between
+        assert got.x == pytest.approx(truth.x, abs=5e-4) and got.tread == pytest.approx(truth.tread, abs=5e-4)
+        assert got.y == pytest.approx(truth.y, abs=2e-3)
+    # unbiased: the mean error at a knot over independent runs is far below its spread
+    errors = []
+    for seed in range(8):
+        r = np.random.default_rng(100 + seed)
+        m = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=1.0, prior_std=0.1)
+        feed(m, np.full(300, 2.0), r, sigma=0.02)
+        errors.append(m.at(2.0).x - true_robot(2.0).x)
+    assert abs(np.mean(errors)) < 3.0 * np.std(errors) / math.sqrt(len(errors)) + 1e-4
+
+
+def test_the_plan_models_std_shrinks_where_it_has_data_and_stays_at_the_prior_elsewhere() -> None:
+    rng = np.random.default_rng(2)
+    model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.99, prior_std=0.05)
+    assert model.std(2.0)[0] == pytest.approx(0.05)
+    feed(model, np.full(2000, 2.0), rng, sigma=0.005)  # forgetting 0.99 with only one curvature excited
+    assert model.std(2.0)[0] < 0.005
+    # the other direction never seen, and no wind-up where nothing excites it (bounded forgetting): both at
+    # the prior, scaled by the innovations' mean normalised square (~1)
+    assert model.std(-2.0)[0] == pytest.approx(0.05, rel=0.1)
+    assert model.std(5.0)[0] <= model.std(-2.0)[0] + 1e-12
+
+
+def test_forgetting_follows_a_new_ground() -> None:
+    rng = np.random.default_rng(3)
+    model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.99, prior_std=0.05)
+    feed(model, np.full(1000, 3.0), rng, sigma=0.002)
+    shifted = VirtualRobot(0.08, 0.0, 0.5)
+    for _ in range(600):
+        v_ox, v_oy, omega, v_r, v_l = turning_sample(shifted, 0.3, 0.9, rng, 0.002)
+        var = 0.002**2 / omega**2
+        model.update(3.0, omega, -v_oy, v_ox - 0.5 * (v_r + v_l), v_r - v_l, (var, var, var))
+    assert model.at(3.0).x == pytest.approx(0.08, abs=2e-3) and model.at(3.0).tread == pytest.approx(0.5, abs=5e-3)
+
+
+def test_bad_plan_model_settings_are_refused() -> None:
+    with pytest.raises(VtrackError, match="forgetting must lie in"):
+        PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=1.5, prior_std=0.05)
+    with pytest.raises(VtrackError, match="prior_std must be finite"):
+        PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.99, prior_std=0.0)
+    with pytest.raises(VtrackError, match="plan_lead_s must lie in"):
+        PredictorConfig(plan_lead_s=-0.1)
+
+
+def test_eq6_covariance_matches_monte_carlo() -> None:
+    rng = np.random.default_rng(4)
+    v_ox, v_oy, omega, v_r, v_l = 0.3, -0.02, 0.6, 0.39, 0.2
+    a = np.array([[2e-6, 0.0, 0.0], [3e-7, 1.5e-6, 0.0], [1e-7, -2e-7, 4e-6]])
+    cov = a @ a.T * 1e2  # a positive definite velocity covariance with correlations
+    belt_var = 1e-6
+    c = eq6_covariance(v_ox, v_oy, omega, v_r, v_l,
+                       (cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 1], cov[1, 2], cov[2, 2]), belt_var)
+    n = 200_000
+    vel = rng.multivariate_normal([v_ox, v_oy, omega], cov, n)
+    belts = rng.normal(0.0, math.sqrt(belt_var), (n, 2)) + [v_r, v_l]
+    w = vel[:, 2]
+    samples = np.column_stack([-vel[:, 1] / w, (2 * vel[:, 0] - belts[:, 0] - belts[:, 1]) / (2 * w),
+                               (belts[:, 0] - belts[:, 1]) / w])
+    mc = np.cov(samples.T)
+    ours = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+    np.testing.assert_allclose(np.diag(ours), np.diag(mc), rtol=0.03)
+    scale = np.sqrt(np.outer(np.diag(mc), np.diag(mc)))
+    np.testing.assert_allclose(ours / scale, mc / scale, atol=0.01)  # the correlations
+    # and the linearisation point is Eq. 6's own robot
+    assert virtual_robot(v_ox, v_oy, omega, v_r, v_l).x == pytest.approx(np.median(samples[:, 0]), abs=1e-4)
+    with pytest.raises(UnobservableError):
+        eq6_covariance(v_ox, v_oy, 0.0, v_r, v_l, (1.0,) * 6, 0.0)
+
+
+def test_plan_point_reads_the_curvature_now_and_ahead() -> None:
+    trajectory = paths.circle(0.5, 0.3)
+    assert curvature_of(trajectory.sample_tuple(5.0)) == pytest.approx(2.0, rel=1e-3)
+    point = plan_point(trajectory, 0.0, 0.5, 0.05)  # the start ramp: v_min, curvature from omega / v
+    assert isinstance(point, PlanPoint) and point.ahead == pytest.approx(2.0, rel=1e-3)
+
+
+def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:
+    table = RadiusTable.from_rows([(0.5, "ccw", VirtualRobot(0.02, -0.01, 0.4)),
+                                   (0.5, "cw", VirtualRobot(0.02, 0.01, 0.4))])
+    seed = table.by_path_curvature(GAUGE)
+    # a 0.5 m belt turn drives the virtual centre on omega / V = (1 / 0.5) 0.25 / 0.4 = 1.25 1/m
+    assert seed(1.25).tread == pytest.approx(0.4) and seed(-1.25).y == pytest.approx(0.01)
+    model = PlanModel(seed, forgetting=0.99, prior_std=0.05)
+    assert model.at(2.0).x == pytest.approx(0.02)
+
+
+def test_the_predictor_gives_the_coming_turns_parameters_before_the_turn() -> None:
+    """Driving straight, then a corner: with the plan the parameters of the corner are there at its start."""
+    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5))
+    predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE))
+    rng = np.random.default_rng(5)
+    corner = true_robot(3.0)
+    for lap in range(6):  # learn the corner: a 2 s turn at kappa 3 after each straight
+        for k in range(300):
+            turning = k >= 100
+            kappa = 3.0 if turning else 0.0
+            predictor.set_plan(PlanPoint(kappa, 3.0 if k >= 95 else 0.0, 0.3))
+            omega = 0.9 if turning else 0.0
+            v_ox, v_oy, _, v_r, v_l = turning_sample(corner if turning else VirtualRobot(0.0, 0.0, GAUGE),
+                                                     0.3, omega, rng, 0.002)
+            robot = predictor.update(Motion(0.01 * (300 * lap + k), v_ox, v_oy, omega, v_l, v_r,
+                                            (4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-6)))
+            if lap == 5 and k == 99:  # the corner's plan has arrived, its motion not yet
+                assert robot.tread == pytest.approx(corner.tread, abs=0.01)
+                assert robot.x == pytest.approx(corner.x, abs=0.005)
+    std = predictor.std
+    assert std is not None and all(0.0 < s < 0.05 for s in std)

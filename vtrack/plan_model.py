@@ -1,0 +1,186 @@
+"""The virtual robot as a function of what the desired trajectory asks for: a plan model learnt online.
+
+The parameters of the virtual robot depend mostly on the turn being driven (its curvature and
+direction) and the ground (docs/sim.md "Slip trends"; Focchi et al. 2024 fit the slips against the
+turning radius; `vtrack calibrate` measures them by radius). The controller knows the curvature of the
+coming cycles from the desired trajectory (paper Eqs. 8-10), so a model p(kappa) tells it the
+parameters of the turn it is about to drive, where a series model in time only lags the change.
+
+The model: per turning direction, x_o', y_o' and T' piecewise linear in |kappa| over fixed knots
+(`KNOTS`, a radius table learnt online). It is fitted on paper Eq. 6 in its linear form,
+h = omega (x_o', y_o', 1) and v_r - v_l = T' omega (Eq. 19's numerators), so the regressor omega phi(kappa)
+is shared by the three outputs and the fit is one weighted recursive least squares with a forgetting
+factor and one covariance. Unbiased as Seegmiller, Rogers-Marcovitz and Kelly's online identification of
+slip models keeps it (IPEM): the regressor is what is commanded (the plan's curvature, noise free), not a
+noisy measurement (errors in variables bias a least-squares fit towards zero), and the noisy velocities
+enter only as the outputs, never divided by the noisy omega (the ratio of Eq. 6 is biased where omega is
+small; its linear form is not, and weighs each sample by its information omega^2 / r).
+
+Forgetting with a bounded covariance: a knot that is not excited keeps its variance at most the prior's
+(plain exponential forgetting would wind it up without bound).
+
+Plain Python floats: n is 7, and this runs once per control cycle.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from vtrack.errors import NonFiniteError, VtrackError
+from vtrack.kinematics import VirtualRobot
+from vtrack.trajectory import Trajectory
+
+KNOTS: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0)
+"""|curvature| knots of the model (1/m): straight to the 0.2 m radius the trajectory generators allow."""
+Seed = VirtualRobot | Callable[[float], VirtualRobot]
+"""A plan model's seed: one robot for every curvature, or the robot at a signed curvature (a radius table)."""
+MIN_SPEED = 0.02
+"""Desired speed (m/s) below which the plan asks for no curvature (the start and end ramps' v_min)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PlanPoint:
+    """What the desired trajectory asks for: the curvature the measured motion followed (`now`, the
+    plan at this cycle's time less the delay of the vehicle's response), and the curvature and speed of
+    the coming cycles (`ahead`) the controller's parameters are for."""
+
+    now: float
+    ahead: float
+    speed_ahead: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.now) and math.isfinite(self.ahead) and math.isfinite(self.speed_ahead)):
+            raise NonFiniteError(f"plan point must be finite, got {self!r}")
+
+
+def curvature_of(sample: tuple[float, ...]) -> float:
+    """Curvature omega / v (1/m) of a trajectory sample (t, x, y, theta, v, omega); 0 while v is small."""
+    v = sample[4]
+    return sample[5] / v if abs(v) >= MIN_SPEED else 0.0
+
+
+def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float) -> PlanPoint:
+    """The plan at trajectory time t: the curvature delay_s before (what this cycle's measured motion
+    followed) and the curvature and speed lead_s after (what the coming commands are for)."""
+    ahead = trajectory.sample_tuple(t + lead_s)
+    return PlanPoint(curvature_of(trajectory.sample_tuple(t - delay_s)), curvature_of(ahead), ahead[4])
+
+
+def _hat(kappa: float) -> tuple[int, float]:
+    """(i, f): |kappa| lies between knots i and i + 1 at fraction f (held beyond the last)."""
+    k = abs(kappa)
+    if k >= KNOTS[-1]:
+        return len(KNOTS) - 2, 1.0
+    i = bisect.bisect_right(KNOTS, k) - 1
+    return i, (k - KNOTS[i]) / (KNOTS[i + 1] - KNOTS[i])
+
+
+class _DirectionFit:
+    """One turning direction's fit: theta[j] = (x_o', y_o', T') at knot j, covariance P over the knots."""
+
+    def __init__(self, robots: list[VirtualRobot], prior_variance: float) -> None:
+        n = len(KNOTS)
+        self.theta = [[r.x, r.y, r.tread] for r in robots]
+        self.P = [[prior_variance if i == j else 0.0 for j in range(n)] for i in range(n)]
+        self.p0 = prior_variance
+
+    def at(self, i: int, f: float) -> tuple[float, float, float]:
+        a, b = self.theta[i], self.theta[i + 1]
+        g = 1.0 - f
+        return (g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2])
+
+    def variance(self, i: int, f: float) -> float:
+        """phi^T P phi at (i, f): the variance of the model's value there, in units of the noise's."""
+        g, P = 1.0 - f, self.P
+        return g * g * P[i][i] + 2.0 * g * f * P[i][i + 1] + f * f * P[i + 1][i + 1]
+
+    def update(self, i: int, f: float, omega: float, outputs: tuple[float, float, float], r: float,
+               forgetting: float) -> float:
+        """One weighted RLS step with regressor omega phi (nonzero at knots i, i + 1); returns the
+        normalised squared innovation of x_o' (for the noise estimate)."""
+        P, theta, n = self.P, self.theta, len(KNOTS)
+        a_i, a_j = omega * (1.0 - f), omega * f
+        j = i + 1
+        Pa = [P[k][i] * a_i + P[k][j] * a_j for k in range(n)]
+        s = r + a_i * Pa[i] + a_j * Pa[j]
+        if not (s > 0.0 and math.isfinite(s)):
+            return 0.0
+        ti, tj = theta[i], theta[j]
+        errors = [outputs[m] - (a_i * ti[m] + a_j * tj[m]) for m in range(3)]
+        inv_s = 1.0 / s
+        inv_lam = 1.0 / forgetting
+        for k in range(n):
+            g = Pa[k] * inv_s
+            row = theta[k]
+            row[0] += g * errors[0]
+            row[1] += g * errors[1]
+            row[2] += g * errors[2]
+            Pk = P[k]
+            for m in range(k, n):
+                Pk[m] = P[m][k] = (Pk[m] - g * Pa[m]) * inv_lam
+        for k in range(n):  # bounded forgetting: no knot less certain than the prior (D P D, D <= 1)
+            if P[k][k] > self.p0:
+                d = math.sqrt(self.p0 / P[k][k])
+                for m in range(n):
+                    P[k][m] *= d
+                    P[m][k] *= d
+        return errors[0] * errors[0] * inv_s
+
+
+class PlanModel:
+    """x_o', y_o', T' as functions of the signed curvature asked for, fitted online (module doc).
+
+    `initial(kappa)` seeds the knots (the calibrated profile's radius table, or a constant robot);
+    `prior_std` (m) is the seed's standard deviation at each knot; `forgetting` in (0, 1] weighs a sample
+    n cycles old by forgetting**n. Samples are fed with their noise variance r of h's components (m/s)^2.
+    """
+
+    def __init__(self, initial: Seed, *, forgetting: float, prior_std: float) -> None:
+        if not (0.0 < forgetting <= 1.0):
+            raise VtrackError(f"plan model forgetting must lie in (0, 1], got {forgetting!r}")
+        if not (math.isfinite(prior_std) and prior_std > 0.0):
+            raise VtrackError(f"plan model prior_std must be finite and > 0, got {prior_std!r}")
+        self._seed = initial
+        self._forgetting = forgetting
+        self._p0 = prior_std * prior_std
+        self.reset()
+
+    def reset(self) -> None:
+        seed = self._seed
+        def robots(d: int) -> list[VirtualRobot]:
+            return [seed if isinstance(seed, VirtualRobot) else seed(d * k) for k in KNOTS]
+
+        self._fits = {d: _DirectionFit(robots(d), self._p0) for d in (1, -1)}
+        self._scale = [1.0, 1.0, 1.0]  # variance of y_o', T' noise relative to x_o''s (learnt)
+        self._chi2 = 1.0  # mean normalised squared innovation (the noise model's correctness)
+
+    def at(self, kappa: float) -> VirtualRobot:
+        """The modelled virtual robot for curvature kappa (1/m, counter-clockwise positive)."""
+        x, y, tread = self._fits[1 if kappa >= 0.0 else -1].at(*_hat(kappa))
+        return VirtualRobot(x, y, tread)
+
+    def std(self, kappa: float) -> tuple[float, float, float]:
+        """Standard deviations (m) of the modelled x_o', y_o', T' at kappa (the fit's covariance, scaled
+        by how well the noise model explains the innovations)."""
+        v = self._fits[1 if kappa >= 0.0 else -1].variance(*_hat(kappa)) * max(self._chi2, 1.0)
+        return (math.sqrt(v * self._scale[0]), math.sqrt(v * self._scale[1]), math.sqrt(v * self._scale[2]))
+
+    def update(self, kappa: float, omega: float, h_x: float, h_y: float, dv: float,
+               variances: tuple[float, float, float]) -> None:
+        """Feed one turning sample: the plan's curvature, the measured omega, h = (x_o' w, y_o' w, w)'s
+        first two components, dv = v_r - v_l, and the variances of x_o', y_o', T' from Eq. 6's
+        covariance (`eq6_covariance`); the fit's weight is omega^2 / var(h_x) = 1 / var(x_o')."""
+        var_x = variances[0]
+        if not (var_x > 0.0 and math.isfinite(var_x)):
+            return
+        r = omega * omega * var_x
+        chi2 = self._fits[1 if kappa >= 0.0 else -1].update(*_hat(kappa), omega, (h_x, h_y, dv), r,
+                                                            self._forgetting)
+        alpha = 0.01
+        self._chi2 += alpha * (min(chi2, 25.0) - self._chi2)
+        for m in (1, 2):
+            self._scale[m] += alpha * (variances[m] / var_x - self._scale[m])
+
