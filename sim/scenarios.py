@@ -9,6 +9,7 @@ where the crawler starts, so a run measures tracking, not the approach to the pa
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,15 @@ def _slalom() -> Trajectory:
     pieces = [(0.2, 0.0), *_bend(1.0, 4.0, half)]
     for k, (sign, curvature) in enumerate(((-1.0, 1.0), (1.0, 4.0), (-1.0, 1.0), (1.0, 4.0), (-1.0, 1.0))):
         pieces += _bend(sign, curvature, half if k == 4 else full)
+    return paths.from_curvature(pieces, SPEED)
+
+
+def _weave() -> Trajectory:
+    """Curvature swinging +-3 1/m every 0.4 m (1.3 s at 0.3 m/s): |kappa|, and with it the parameters,
+    changes at 1.5 Hz, faster than a filter of the measured motion follows."""
+    wavelength, pieces = 0.4, [(0.2, 0.0)]
+    for k in range(1, 14 * 8 + 1):  # 14 periods, 8 linear pieces each (a sampled sine)
+        pieces.append((wavelength / 8, 3.0 * math.sin(2.0 * math.pi * k / 8) if k < 14 * 8 else 0.0))
     return paths.from_curvature(pieces, SPEED)
 
 
@@ -147,6 +157,8 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("slope", "a 3 m straight run at 0.3 m/s across a 10 deg lateral slope of grass",
                  _slope_line, ground="grass", slope_deg=10.0),
         Scenario("slalom", "tight and gentle 90 deg bends in alternation at 0.3 m/s on concrete", _slalom),
+        Scenario("weave", "curvature swinging +-3 1/m at 1.5 Hz (0.4 m wavelength) at 0.3 m/s on concrete",
+                 _weave),
         Scenario("lobes", "a figure-eight of a 0.3 m and a 0.7 m lobe at 0.3 m/s on concrete", _lobes),
         Scenario("lawn-mower", "three 1.5 m passes joined by tight U-turns at 0.4 m/s on concrete",
                  _lawn_mower),

@@ -48,7 +48,7 @@ def test_the_plan_model_learns_a_known_curvature_dependence_without_bias() -> No
     model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=1.0, prior_std=0.1)
     feed(model, rng.uniform(-5.0, 5.0, 20_000), rng, sigma=0.002)
     for kappa in (-4.0, -2.0, -1.0, 1.0, 2.0, 3.0, 4.0):
-        truth, got = true_robot(kappa), model.at(kappa)
+        truth, got = true_robot(kappa), VirtualRobot(*model.at(kappa))
         # piecewise linear between knots: exact at knots, within the curvature's interpolation error between
         assert got.x == pytest.approx(truth.x, abs=5e-4) and got.tread == pytest.approx(truth.tread, abs=5e-4)
         assert got.y == pytest.approx(truth.y, abs=2e-3)
@@ -58,7 +58,7 @@ def test_the_plan_model_learns_a_known_curvature_dependence_without_bias() -> No
         r = np.random.default_rng(100 + seed)
         m = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=1.0, prior_std=0.1)
         feed(m, np.full(300, 2.0), r, sigma=0.02)
-        errors.append(m.at(2.0).x - true_robot(2.0).x)
+        errors.append(m.at(2.0)[0] - true_robot(2.0).x)
     assert abs(np.mean(errors)) < 3.0 * np.std(errors) / math.sqrt(len(errors)) + 1e-4
 
 
@@ -83,7 +83,8 @@ def test_forgetting_follows_a_new_ground() -> None:
         v_ox, v_oy, omega, v_r, v_l = turning_sample(shifted, 0.3, 0.9, rng, 0.002)
         var = 0.002**2 / omega**2
         model.update(3.0, omega, -v_oy, v_ox - 0.5 * (v_r + v_l), v_r - v_l, (var, var, var))
-    assert model.at(3.0).x == pytest.approx(0.08, abs=2e-3) and model.at(3.0).tread == pytest.approx(0.5, abs=5e-3)
+    x, _, tread = model.at(3.0)
+    assert x == pytest.approx(0.08, abs=2e-3) and tread == pytest.approx(0.5, abs=5e-3)
 
 
 def test_bad_plan_model_settings_are_refused() -> None:
@@ -105,7 +106,7 @@ def test_eq6_covariance_matches_monte_carlo() -> None:
                        (cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 1], cov[1, 2], cov[2, 2]), belt_var)
     n = 200_000
     vel = rng.multivariate_normal([v_ox, v_oy, omega], cov, n)
-    belts = rng.normal(0.0, math.sqrt(belt_var), (n, 2)) + [v_r, v_l]
+    belts = rng.normal(0.0, math.sqrt(belt_var), (n, 2)) + np.array([v_r, v_l])
     w = vel[:, 2]
     samples = np.column_stack([-vel[:, 1] / w, (2 * vel[:, 0] - belts[:, 0] - belts[:, 1]) / (2 * w),
                                (belts[:, 0] - belts[:, 1]) / w])
@@ -134,7 +135,7 @@ def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:
     # a 0.5 m belt turn drives the virtual centre on omega / V = (1 / 0.5) 0.25 / 0.4 = 1.25 1/m
     assert seed(1.25).tread == pytest.approx(0.4) and seed(-1.25).y == pytest.approx(0.01)
     model = PlanModel(seed, forgetting=0.99, prior_std=0.05)
-    assert model.at(2.0).x == pytest.approx(0.02)
+    assert model.at(2.0)[0] == pytest.approx(0.02)
 
 
 def test_the_predictor_gives_the_coming_turns_parameters_before_the_turn() -> None:

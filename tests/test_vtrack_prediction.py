@@ -1,4 +1,7 @@
-"""SphereArPredictor (paper Section 4): continuity through turning switches, beats holding, hold, bounds."""
+"""SphereArPredictor (paper Section 4): continuity through turning switches, beats holding, hold, bounds.
+
+These test the paper's structure, so they run without the plan model (PAPER); tests/test_vtrack_plan_model.py
+tests the predictor with it."""
 
 from __future__ import annotations
 
@@ -17,6 +20,9 @@ from vtrack.prediction import LevelFilter, PredictorConfig, SphereArPredictor, t
 DT = 0.01
 SPEED = 0.3
 GAUGE_ROBOT = VirtualRobot(0.0, 0.0, 0.25)
+
+PAPER = {"plan_model": False}
+"""The predictor without the plan model (issue 22): the paper's structure alone."""
 
 
 def true_robot(t: float) -> VirtualRobot:
@@ -68,7 +74,7 @@ RAW = {"level_noise": 0.0}
 
 
 def test_prediction_is_continuous_through_ccw_to_cw_switches() -> None:
-    config = PredictorConfig(horizon_steps=3, **RAW)
+    config = PredictorConfig(**PAPER, horizon_steps=3, **RAW)
     results = run(config, None)
     after_start = [r for r in results if r[0] > 1.0]  # after the first informative samples
     sphere = np.array([s for *_, s in after_start])
@@ -86,9 +92,9 @@ def test_prediction_is_continuous_through_ccw_to_cw_switches() -> None:
 
 @pytest.mark.parametrize("k", [3, 5])
 def test_prediction_beats_holding_the_last_measurement(k: int) -> None:
-    clean, clean_held = _rms_where_turning(run(PredictorConfig(horizon_steps=k, **RAW), None), k)
+    clean, clean_held = _rms_where_turning(run(PredictorConfig(**PAPER, horizon_steps=k, **RAW), None), k)
     assert np.all(clean < 0.1 * clean_held)
-    noisy_config = PredictorConfig(horizon_steps=k, **RAW)
+    noisy_config = PredictorConfig(**PAPER, horizon_steps=k, **RAW)
     noisy, noisy_held = _rms_where_turning(run(noisy_config, np.random.default_rng(4)), k)
     assert np.all(noisy < 0.8 * noisy_held)
 
@@ -98,8 +104,8 @@ def test_level_filter_weighs_samples_by_information() -> None:
     below raw Eq. 6's and below the raw AR prediction's. Keeping the level through the pauses at each
     reversal (the default's restart_std) costs T' here, 1.8 -> 2.6 mm, as much as the raw AR prediction's:
     this T' changes by up to 1.4 cm during a pause; in the robustness suite it pays (docs/benchmark.md)."""
-    raw_ar, _ = _rms_where_turning(run(PredictorConfig(**RAW), np.random.default_rng(4)), 1)
-    cases = ((PredictorConfig(restart_std=math.inf), (0.5, 0.8)), (PredictorConfig(), (0.6, 1.1)))
+    raw_ar, _ = _rms_where_turning(run(PredictorConfig(**PAPER, **RAW), np.random.default_rng(4)), 1)
+    cases = ((PredictorConfig(**PAPER, restart_std=math.inf), (0.5, 0.8)), (PredictorConfig(**PAPER), (0.6, 1.1)))
     for config, share in cases:
         filtered, raw_eq6 = _rms_where_turning(run(config, np.random.default_rng(4)), 1)
         assert np.all(filtered < share[0] * raw_eq6)
@@ -107,7 +113,7 @@ def test_level_filter_weighs_samples_by_information() -> None:
 
 
 def test_hold_at_standstill_and_when_driving_straight_without_slip() -> None:
-    predictor = SphereArPredictor(PredictorConfig(), GAUGE_ROBOT)
+    predictor = SphereArPredictor(PredictorConfig(**PAPER), GAUGE_ROBOT)
     assert predictor.update(Motion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)) == GAUGE_ROBOT  # nothing seen yet
     for i in range(300):
         predictor.update(motion(i * DT))
@@ -120,7 +126,7 @@ def test_hold_at_standstill_and_when_driving_straight_without_slip() -> None:
 
 @pytest.mark.parametrize("hold_while_straight", [True, False])
 def test_nearly_straight_motion_holds_the_tread_and_by_default_the_centre(hold_while_straight: bool) -> None:
-    predictor = SphereArPredictor(PredictorConfig(omega_min=0.05, hold_while_straight=hold_while_straight),
+    predictor = SphereArPredictor(PredictorConfig(**PAPER, omega_min=0.05, hold_while_straight=hold_while_straight),
                                   GAUGE_ROBOT)
     for i in range(300):
         predictor.update(motion(i * DT))
@@ -137,7 +143,7 @@ def test_nearly_straight_motion_holds_the_tread_and_by_default_the_centre(hold_w
 
 
 def test_reset_returns_to_the_initial_robot() -> None:
-    predictor = SphereArPredictor(PredictorConfig(), GAUGE_ROBOT)
+    predictor = SphereArPredictor(PredictorConfig(**PAPER), GAUGE_ROBOT)
     for i in range(200):
         predictor.update(motion(i * DT))
     assert predictor.predicted != GAUGE_ROBOT
@@ -152,7 +158,7 @@ finite = st.floats(-2.0, 2.0, allow_nan=False)
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(finite, finite, finite, finite, finite), min_size=1, max_size=60))
 def test_outputs_are_finite_and_bounded_for_any_motion(samples: list[tuple[float, ...]]) -> None:
-    config = PredictorConfig(x_bound=0.4, y_bound=0.3, tread_bounds=(0.2, 1.0))
+    config = PredictorConfig(**PAPER, x_bound=0.4, y_bound=0.3, tread_bounds=(0.2, 1.0))
     predictor = SphereArPredictor(config, GAUGE_ROBOT)
     for i, (v_ox, v_oy, w, v_l, v_r) in enumerate(samples):
         robot = predictor.update(Motion(i * DT, v_ox, v_oy, w, v_l, v_r))
@@ -174,20 +180,20 @@ def test_tread_angle_round_trip_and_bounds() -> None:
 
 def test_bad_configuration_and_input_are_refused() -> None:
     with pytest.raises(VtrackError, match="order"):
-        PredictorConfig(order=0)
+        PredictorConfig(**PAPER, order=0)
     with pytest.raises(VtrackError, match="tread_bounds"):
-        PredictorConfig(tread_bounds=(0.5, 0.2))
+        PredictorConfig(**PAPER, tread_bounds=(0.5, 0.2))
     with pytest.raises(VtrackError, match="x_bound"):
-        PredictorConfig(x_bound=-1.0)
+        PredictorConfig(**PAPER, x_bound=-1.0)
     with pytest.raises(NonFiniteError):
         Motion(0.0, math.nan, 0.0, 0.0, 0.0, 0.0)  # a Motion cannot even carry NaN to the predictor
     for field in ("noise_scale_max", "noise_window"):
         with pytest.raises(VtrackError, match=field):
-            PredictorConfig(**{field: 0.5})
+            PredictorConfig(**PAPER, **{field: 0.5})
     with pytest.raises(VtrackError, match="restart_std"):
-        PredictorConfig(restart_std=0.0)
+        PredictorConfig(**PAPER, restart_std=0.0)
     with pytest.raises(VtrackError, match="fade_window"):
-        PredictorConfig(fade_window=0.5)
+        PredictorConfig(**PAPER, fade_window=0.5)
 
 
 def _noisy_level(filt: LevelFilter, sigma: float, n: int, rng: np.random.Generator, level: float = 0.0,
@@ -244,7 +250,7 @@ def test_one_level_per_turning_direction() -> None:
 
     first = {}
     for per_direction in (True, False):
-        predictor = SphereArPredictor(PredictorConfig(level_per_direction=per_direction), GAUGE_ROBOT)
+        predictor = SphereArPredictor(PredictorConfig(**PAPER, level_per_direction=per_direction), GAUGE_ROBOT)
         turn(predictor, 0.8, 0.03, 0.0, 300)
         turn(predictor, -0.8, -0.03, 3.0, 300)
         first[per_direction] = turn(predictor, 0.8, 0.03, 6.0, 2)

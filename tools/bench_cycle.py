@@ -4,7 +4,8 @@ A synthetic crawler follows a figure-eight exactly, slipping like a fixed virtua
 (x_o' 0.03 m, T' 0.40 m), and its sensors report at the contract rates with the simulator's noise:
 per 10 ms cycle 1 TrackSpeeds, 2 ImuGyro, 2 ImuAccel, 0.5 OdomVelocity, 0.2 OdomPose (40 ms late).
 Each cycle is timed in three parts: the estimator (sample calls + estimate), the sphere-AR predictor
-and the virtual-robot controller. The baseline is a bare filterpy KalmanFilter predict + update
+(with the plan it is given and the estimator's velocity covariance, as the vehicle-service loop gives
+them) and the virtual-robot controller. The baseline is a bare filterpy KalmanFilter predict + update
 (6 states, 3 measurements: `vtrack bench --perf`'s), the smallest thing a filterpy-based cycle could cost.
 `--sleep-ms 10` sleeps that long before each cycle and before each baseline call, as the service's
 loop does between its cycles: on a shared machine the caches are then cold for both.
@@ -29,6 +30,7 @@ from vtrack.controllers import VirtualRobotController
 from vtrack.estimation import StateEstimator
 from vtrack.kinematics import Motion, VirtualRobot
 from vtrack.paths import figure_eight
+from vtrack.plan_model import plan_point
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 
 PERIOD = 0.01
@@ -78,8 +80,14 @@ def run(cycles: int, sleep_s: float = 0.0) -> dict[str, np.ndarray]:
         estimate = estimator.estimate(now)
         t1 = clock()
         if estimate.status.converged:
+            cov = estimate.covariance
+            cfg = predictor.config
+            predictor.set_plan(plan_point(trajectory, math.fmod(now, trajectory.duration), cfg.plan_lead_s,
+                                          cfg.plan_delay_s))
             robot = predictor.update(Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega,
-                                            estimate.v_l, estimate.v_r))
+                                            estimate.v_l, estimate.v_r,
+                                            (float(cov[3, 3]), float(cov[3, 4]), float(cov[3, 5]),
+                                             float(cov[4, 4]), float(cov[4, 5]), float(cov[5, 5]))))
         t2 = clock()
         controller.command(trajectory, math.fmod(now, trajectory.duration), estimate.pose, robot)
         t3 = clock()

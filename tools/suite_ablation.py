@@ -35,7 +35,10 @@ from vtrack.cli.suite import (
 REFERENCES = ["naive", "ekf-icr", "oracle"]
 FIXED_NOISE_NO_MEMORY = (("noise_scale_max", 1.0), ("restart_std", math.inf), ("level_per_direction", False))
 """The level filter of 15 Dec: its configured noise, restarted at the first sample after each pause."""
-VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
+Changes = tuple[tuple[str, object], ...]
+NO_PLAN: Changes = (("plan_model", False),)
+"""The predictor before issue 22, which the rows up to "the default of 16 Dec" measure: no plan model."""
+BEFORE_PLAN: list[tuple[str, Changes]] = [
     (
         "paper structure as before (raw samples into the AR models, horizon 3)",
         (("level_noise", 0.0), ("gate_sigma", 0.0), ("horizon_steps", 3)),
@@ -51,7 +54,7 @@ VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
     ),
     ("+ learnt noise", (("restart_std", math.inf), ("level_per_direction", False))),
     ("+ the level kept through pauses (restart_std 0.03 rad)", (("level_per_direction", False),)),
-    ("+ one level per turning direction (the default)", ()),
+    ("+ one level per turning direction (the default of 16 Dec)", ()),
     ("default without the gate", (("gate_sigma", 0.0),)),
     ("default, horizon 5: one period + the drives' ~40 ms response", (("horizon_steps", 5),)),
     ("default + calibrated prior (the [fixed] robot of the crawler's config)", (("calibrated_prior", True),)),
@@ -64,12 +67,24 @@ VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
     ("default + a level linear in |w| (level_slope_std 0.01)", (("level_slope_std", 0.01),)),
     ("default, forgetting 0.995 instead of 0.99", (("forgetting", 0.995),)),
 ]
+VARIANTS: list[tuple[str, Changes]] = [
+    *((label, (*NO_PLAN, *changes)) for label, changes in BEFORE_PLAN),
+    ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)", (("plan_residual", False),)),
+    ("+ the sphere-AR models on the plan model's residual (the default of issue 22)", ()),
+    ("default, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
+     (("eq6_covariance", False),)),
+    ("default, plan_lead_s 0.05 (the parameters for 5 cycles ahead)", (("plan_lead_s", 0.05),)),
+    ("default, plan_delay_s 0 (learn at the plan's curvature of this cycle)", (("plan_delay_s", 0.0),)),
+    ("default, plan_forgetting 0.995", (("plan_forgetting", 0.995),)),
+    ("default, plan_forgetting 0.9995", (("plan_forgetting", 0.9995),)),
+]
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--conditions", nargs="+")
     parser.add_argument("--max-conditions", type=int)

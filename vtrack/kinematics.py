@@ -99,18 +99,14 @@ def eq6_covariance(v_ox: float, v_oy: float, omega: float, v_r: float, v_l: floa
     sxx, sxy, sxw, syy, syw, sww = velocity_cov
     inv = 1.0 / omega
     x, y, tread = -v_oy * inv, (2.0 * v_ox - v_r - v_l) * 0.5 * inv, (v_r - v_l) * inv
-    # rows of J over (v_ox, v_oy, omega); the belts: dy/dv_r = dy/dv_l = -1/(2w), dT/dv_r = -dT/dv_l = 1/w
-    jx = (0.0, -inv, -x * inv)
-    jy = (inv, 0.0, -y * inv)
-    jt = (0.0, 0.0, -tread * inv)
-    s = ((sxx, sxy, sxw), (sxy, syy, syw), (sxw, syw, sww))
-
-    def quad(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
-        return sum(a[i] * s[i][j] * b[j] for i in range(3) for j in range(3) if a[i] and b[j])
-
+    # J over (v_ox, v_oy, omega): x (0, -1/w, -x/w), y (1/w, 0, -y/w), T' (0, 0, -T'/w), written out
+    # (this runs every control cycle); the belts: dy/dv_r = dy/dv_l = -1/(2w), dT/dv_r = -dT/dv_l = 1/w
+    ax, ay, at = -x * inv, -y * inv, -tread * inv
+    jx_s = (-inv * sxy + ax * sxw, -inv * syy + ax * syw, -inv * syw + ax * sww)  # J_x S
+    jy_s = (inv * sxx + ay * sxw, inv * sxy + ay * syw, inv * sxw + ay * sww)  # J_y S
     belts = belt_variance * inv * inv
-    return (quad(jx, jx), quad(jx, jy), quad(jx, jt), quad(jy, jy) + 0.5 * belts, quad(jy, jt),
-            quad(jt, jt) + 2.0 * belts)
+    return (-inv * jx_s[1] + ax * jx_s[2], inv * jx_s[0] + ay * jx_s[2], at * jx_s[2],
+            inv * jy_s[0] + ay * jy_s[2] + 0.5 * belts, at * jy_s[2], at * at * sww + 2.0 * belts)
 
 
 def robot_speeds(v_r: float, v_l: float, tread: float) -> tuple[float, float]:

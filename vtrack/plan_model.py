@@ -101,33 +101,37 @@ class _DirectionFit:
                forgetting: float) -> float:
         """One weighted RLS step with regressor omega phi (nonzero at knots i, i + 1); returns the
         normalised squared innovation of x_o' (for the noise estimate)."""
+        # Explicit loops over the upper triangle: for n = 7 they beat numpy's per-call overhead.
         P, theta, n = self.P, self.theta, len(KNOTS)
         a_i, a_j = omega * (1.0 - f), omega * f
         j = i + 1
-        Pa = [P[k][i] * a_i + P[k][j] * a_j for k in range(n)]
+        Pa = [row[i] * a_i + row[j] * a_j for row in P]
         s = r + a_i * Pa[i] + a_j * Pa[j]
         if not (s > 0.0 and math.isfinite(s)):
             return 0.0
         ti, tj = theta[i], theta[j]
-        errors = [outputs[m] - (a_i * ti[m] + a_j * tj[m]) for m in range(3)]
-        inv_s = 1.0 / s
+        e0 = (outputs[0] - (a_i * ti[0] + a_j * tj[0])) / s
+        e1 = (outputs[1] - (a_i * ti[1] + a_j * tj[1])) / s
+        e2 = (outputs[2] - (a_i * ti[2] + a_j * tj[2])) / s
         inv_lam = 1.0 / forgetting
+        p0 = self.p0
         for k in range(n):
-            g = Pa[k] * inv_s
+            g = Pa[k]
             row = theta[k]
-            row[0] += g * errors[0]
-            row[1] += g * errors[1]
-            row[2] += g * errors[2]
+            row[0] += g * e0
+            row[1] += g * e1
+            row[2] += g * e2
             Pk = P[k]
+            g /= s
             for m in range(k, n):
                 Pk[m] = P[m][k] = (Pk[m] - g * Pa[m]) * inv_lam
         for k in range(n):  # bounded forgetting: no knot less certain than the prior (D P D, D <= 1)
-            if P[k][k] > self.p0:
-                d = math.sqrt(self.p0 / P[k][k])
+            if P[k][k] > p0:
+                d = math.sqrt(p0 / P[k][k])
                 for m in range(n):
                     P[k][m] *= d
                     P[m][k] *= d
-        return errors[0] * errors[0] * inv_s
+        return e0 * e0 * s
 
 
 class PlanModel:
@@ -157,10 +161,9 @@ class PlanModel:
         self._scale = [1.0, 1.0, 1.0]  # variance of y_o', T' noise relative to x_o''s (learnt)
         self._chi2 = 1.0  # mean normalised squared innovation (the noise model's correctness)
 
-    def at(self, kappa: float) -> VirtualRobot:
-        """The modelled virtual robot for curvature kappa (1/m, counter-clockwise positive)."""
-        x, y, tread = self._fits[1 if kappa >= 0.0 else -1].at(*_hat(kappa))
-        return VirtualRobot(x, y, tread)
+    def at(self, kappa: float) -> tuple[float, float, float]:
+        """The modelled virtual robot (x_o', y_o', T') at curvature kappa (1/m, counter-clockwise +)."""
+        return self._fits[1 if kappa >= 0.0 else -1].at(*_hat(kappa))
 
     def std(self, kappa: float) -> tuple[float, float, float]:
         """Standard deviations (m) of the modelled x_o', y_o', T' at kappa (the fit's covariance, scaled

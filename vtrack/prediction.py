@@ -389,11 +389,12 @@ class SphereArPredictor:
             self._plan_model.reset()
         self._plan = None
         self._kappa_ahead = 0.0
+        self._ahead = (0.0, 0.0, 0.0) if self._plan_model is None else self._plan_model.at(0.0)
         # (beta, gamma, phi) of the plan model's robot this cycle: the AR series are residuals about it
         self._base = (0.0, 0.0, 0.0)
-        self._measured: VirtualRobot | None = None
-        self._predicted = self._initial
         init = self._initial
+        self._measured: VirtualRobot | None = None
+        self._predicted = init
         # Start the (beta, gamma, phi) series at the initial robot so a prediction before the first
         # informative sample reconstructs it.
         self._initial_sphere = to_lonlat(_unit((init.x, init.y, 1.0)))
@@ -435,9 +436,11 @@ class SphereArPredictor:
         elif self._phi_last is not None:
             self._phi_last = None
             self._restart(self._phi)
-        if ahead is not None:  # every cycle: the plan knows the coming turn even while driving straight
+        if ahead is not None and (fed or ahead != self._ahead):
+            # also while driving straight: the plan knows the coming turn
+            self._ahead = ahead
             if not cfg.plan_residual:
-                self._predicted = self._bounded(ahead)
+                self._predicted = self._bounded(*ahead)
                 return self._predicted
             base = _coordinates(ahead)
             self._predicted = self._robot_at(base[0] + self._beta_hat, base[1] + self._gamma_hat,
@@ -453,13 +456,14 @@ class SphereArPredictor:
         x, y = reconstruct(beta, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
         return VirtualRobot(x, y, tread_from_angle(phi, cfg.tread_bounds))
 
-    def _bounded(self, robot: VirtualRobot) -> VirtualRobot:
+    def _bounded(self, x: float, y: float, tread: float) -> VirtualRobot:
         cfg = self._config
         low, high = cfg.tread_bounds
-        return VirtualRobot(max(-cfg.x_bound, min(cfg.x_bound, robot.x)),
-                            max(-cfg.y_bound, min(cfg.y_bound, robot.y)), max(low, min(high, robot.tread)))
+        return VirtualRobot(max(-cfg.x_bound, min(cfg.x_bound, x)), max(-cfg.y_bound, min(cfg.y_bound, y)),
+                            max(low, min(high, tread)))
 
-    def _learn_plan(self, motion: Motion, h: tuple[float, float, float], turning: bool) -> VirtualRobot:
+    def _learn_plan(self, motion: Motion, h: tuple[float, float, float],
+                    turning: bool) -> tuple[float, float, float]:
         """Feed the plan model with this cycle's motion at the curvature it followed (the plan's, else the
         measured one), set the residuals' base to the model there; return the model's robot for the
         curvature ahead."""
@@ -482,7 +486,7 @@ class SphereArPredictor:
                 v = (cfg.level_noise or 0.005) ** 2 / (omega * omega)
                 variances = (v, v, v)
             model.update(now, omega, h[0], h[1], motion.v_r - motion.v_l, variances)
-        self._base = _coordinates(model.at(now))
+            self._base = _coordinates(model.at(now))  # the residuals' base, needed only while feeding
         self._kappa_ahead = ahead
         return model.at(ahead)
 
@@ -533,10 +537,11 @@ class SphereArPredictor:
             self._restart(model)
 
 
-def _coordinates(robot: VirtualRobot) -> tuple[float, float, float]:
-    """(beta, gamma, phi) of a virtual robot: its point on the sphere (Eq. 19) and its tread angle."""
-    beta, gamma = to_lonlat(_unit((robot.x, robot.y, 1.0)))
-    return beta, gamma, math.atan2(1.0, robot.tread)
+def _coordinates(robot: tuple[float, float, float]) -> tuple[float, float, float]:
+    """(beta, gamma, phi) of a virtual robot (x_o', y_o', T'): its point on the sphere (Eq. 19,
+    `to_lonlat` of (x, y, 1) / |(x, y, 1)| written out) and its tread angle."""
+    x, y, tread = robot
+    return math.atan(y), math.asin(x / math.sqrt(x * x + y * y + 1.0)), math.atan2(1.0, tread)
 
 
 def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
