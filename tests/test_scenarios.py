@@ -27,7 +27,7 @@ def _grounds_along(name: str) -> list[str]:
 
 def test_the_issue_scenarios_and_the_demo_exist() -> None:
     assert set(BENCH_SCENARIOS) == {"circle", "figure-eight", "s-curve", "square", "slope"}
-    assert set(SCENARIO_NAMES) == {*BENCH_SCENARIOS, "demo"}
+    assert set(SCENARIO_NAMES) == {*BENCH_SCENARIOS, "demo", "slalom", "weave", "lobes", "lawn-mower"}
 
 
 def test_unknown_scenario_lists_the_valid_ones() -> None:
@@ -86,6 +86,21 @@ def test_slope_is_a_straight_run_across_ten_degrees() -> None:
     assert s.slope_deg == 10.0
     np.testing.assert_allclose(a["y"], 0.0, atol=1e-12)
     np.testing.assert_allclose(a["omega"], 0.0, atol=1e-12)
+
+
+def test_the_hard_suites_scenarios_alternate_tight_and_gentle_turns() -> None:
+    """Slalom, lobes and lawn-mower: tight (4-5 1/m) and gentle turns both ways within one run; the weave's
+    curvature swings +-3 1/m at 1.5 Hz."""
+    for name, tight, gentle in (("slalom", 4.0, 1.0), ("lobes", 1 / 0.3, 1 / 0.7), ("lawn-mower", 5.0, 0.0)):
+        a = scenario(name).trajectory().arrays()
+        kappa = a["omega"] / a["v"]
+        assert kappa.max() == pytest.approx(tight, rel=0.02) and kappa.min() <= -min(tight, 1.0) * 0.98
+        if gentle:
+            assert np.any(np.abs(np.abs(kappa) - gentle) < 0.01)
+    a = scenario("weave").trajectory().arrays()
+    kappa = a["omega"] / a["v"]
+    assert np.abs(kappa).max() == pytest.approx(3.0, rel=0.01)
+    assert np.count_nonzero(np.diff(np.sign(kappa[np.abs(kappa) > 0.5])) != 0) >= 20
 
 
 def test_demo_crosses_from_concrete_onto_sand() -> None:

@@ -17,7 +17,13 @@ from sim.sensors import SensorNoise, Sensors
 from vtrack.cli.benchrun import RunSpec, run_one
 from vtrack.cli.conditions import FACTORS, SERVICE_POSE_LATENCY_S, Condition, design_balance, robust_design
 from vtrack.cli.main import main
-from vtrack.cli.suite import suite_markdown, suite_targets, summarise_suite
+from vtrack.cli.suite import (
+    condition_markdown,
+    suite_conditions,
+    suite_markdown,
+    suite_targets,
+    summarise_suite,
+)
 from vtrack.metrics import parameter_errors
 
 
@@ -46,6 +52,26 @@ def test_a_condition_reaches_the_simulator_and_the_service() -> None:
     service = c.bridge_config()
     assert service.vehicle.gauge == 0.40 and service.vehicle.cog_offset == 0.0  # only the simulator knows
     assert service.sensors.pose_latency_s == SERVICE_POSE_LATENCY_S
+
+
+def test_the_hard_suite_is_registered_with_its_own_conditions() -> None:
+    hard = suite_conditions("hard")
+    assert [c.name for c in hard] == [f"h{k:02d}" for k in range(1, len(hard) + 1)] and len(hard) >= 6
+    assert suite_conditions("robust") == robust_design()
+    for c in hard:  # every condition reaches the simulator: the steep table where asked, its ground
+        sim = c.sim_config(0)
+        assert sim.plant == c.plant and sim.plant_table == c.plant_table
+        assert sim.table().ground("dry_sand") is not None if c.plant == "table" else True
+        assert c.noise_scale >= 3.0  # noisy sensors are part of what makes them hard (conditions.py)
+
+
+def test_the_per_condition_table_shows_the_oracles_gap() -> None:
+    records = [{"condition": {"name": "h01"}, "controller": k, "seed": 0, "rms_m": v, "error": None,
+                "completed": True} for k, v in (("ekf-icr", 0.02), ("oracle", 0.01), ("predicted", 0.015))]
+    table = condition_markdown(records, ["ekf-icr", "oracle", "predicted"])
+    assert "| oracle / ekf-icr | predicted / ekf-icr | predicted / oracle |" in table
+    assert "| h01 | 2.00 | 1.00 | 1.50 | 0.50 | 0.75 | 1.50 |" in table
+    assert condition_markdown(records, ["predicted"]) == ""
 
 
 def test_the_gyro_carries_the_constant_yaw_bias() -> None:
@@ -89,7 +115,9 @@ def test_summary_ratios_per_condition_median_worst_and_failures() -> None:
     assert table["eq6"]["x_rms_m"]["median"] == 0.02
     checks = {c.target: c for c in suite_targets(table)}
     assert checks["predicted x_o' error <= 0.5 x raw Eq. 6's (median over conditions)"].met  # 0.5 cm / 2 cm
-    assert not checks["predicted / oracle worst <= 1.5"].met
+    assert not checks["predicted / oracle median <= 1.03"].met  # 1.5
+    hard = {c.target: c for c in suite_targets(table, "hard")}
+    assert set(hard) == {"predicted / ekf-icr median <= 0.85", "predicted / ekf-icr worst <= 1.0"}
     assert "| predicted |" in suite_markdown(table) and "raw Eq. 6" in suite_markdown(table)
 
 
@@ -104,7 +132,9 @@ def _run_main(argv: list[str]) -> tuple[int, str, str]:
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--suite", "sturdy"], "unknown suite 'sturdy'; valid suites: robust"),
+    (["--suite", "sturdy"], "unknown suite 'sturdy'; valid suites: robust, hard"),
+    (["--suite", "hard", "--conditions", "r01"],
+     "unknown condition 'r01'; valid conditions of the hard suite: h01, h02"),
     (["--suite", "robust", "--conditions", "r01", "r99"], "unknown condition 'r99'; valid conditions of the "
                                                            "robust suite: r01, r02"),
     (["--suite", "robust", "--max-conditions", "0"], "--max-conditions must be >= 1"),

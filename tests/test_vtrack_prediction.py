@@ -105,7 +105,8 @@ def test_level_filter_weighs_samples_by_information() -> None:
     reversal (the default's restart_std) costs T' here, 1.8 -> 2.6 mm, as much as the raw AR prediction's:
     this T' changes by up to 1.4 cm during a pause; in the robustness suite it pays (docs/benchmark.md)."""
     raw_ar, _ = _rms_where_turning(run(PredictorConfig(**PAPER, **RAW), np.random.default_rng(4)), 1)
-    cases = ((PredictorConfig(**PAPER, restart_std=math.inf), (0.5, 0.8)), (PredictorConfig(**PAPER), (0.6, 1.1)))
+    cases = ((PredictorConfig(**PAPER, restart_std=math.inf), (0.5, 0.8)),
+             (PredictorConfig(**PAPER), (0.6, 1.1)))
     for config, share in cases:
         filtered, raw_eq6 = _rms_where_turning(run(config, np.random.default_rng(4)), 1)
         assert np.all(filtered < share[0] * raw_eq6)
@@ -126,8 +127,8 @@ def test_hold_at_standstill_and_when_driving_straight_without_slip() -> None:
 
 @pytest.mark.parametrize("hold_while_straight", [True, False])
 def test_nearly_straight_motion_holds_the_tread_and_by_default_the_centre(hold_while_straight: bool) -> None:
-    predictor = SphereArPredictor(PredictorConfig(**PAPER, omega_min=0.05, hold_while_straight=hold_while_straight),
-                                  GAUGE_ROBOT)
+    config = PredictorConfig(**PAPER, omega_min=0.05, hold_while_straight=hold_while_straight)
+    predictor = SphereArPredictor(config, GAUGE_ROBOT)
     for i in range(300):
         predictor.update(motion(i * DT))
     held = predictor.predicted
@@ -250,7 +251,8 @@ def test_one_level_per_turning_direction() -> None:
 
     first = {}
     for per_direction in (True, False):
-        predictor = SphereArPredictor(PredictorConfig(**PAPER, level_per_direction=per_direction), GAUGE_ROBOT)
+        config = PredictorConfig(**PAPER, level_per_direction=per_direction)
+        predictor = SphereArPredictor(config, GAUGE_ROBOT)
         turn(predictor, 0.8, 0.03, 0.0, 300)
         turn(predictor, -0.8, -0.03, 3.0, 300)
         first[per_direction] = turn(predictor, 0.8, 0.03, 6.0, 2)

@@ -146,22 +146,25 @@ def _bridge_config(crawler: str) -> BridgeConfig:
 STEEP_TABLE = "steep"
 """The plant table whose slips grow steeply with the turn rate (sim/plants/steep.csv)."""
 HARD_CONDITIONS: tuple[Condition, ...] = (
-    Condition("h01", "figure-eight", plant="table", plant_table=STEEP_TABLE),
-    Condition("h02", "slalom", plant="table", plant_table=STEEP_TABLE),
-    Condition("h03", "lobes", "dry_sand", plant="table", plant_table=STEEP_TABLE),
-    Condition("h04", "lawn-mower", "grass", plant="table", plant_table=STEEP_TABLE),
-    Condition("h05", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE),
-    Condition("h06", "slalom", "dry_sand", cog_offset=0.03),
-    Condition("h07", "lobes", "dry_sand", cog_offset=0.03),
-    Condition("h08", "figure-eight", CHANGE_GROUND, crawler="large"),
-    Condition("h09", "lawn-mower", "dry_sand", crawler="large"),
-    Condition("h10", "slalom", "grass", crawler="large"),
-    Condition("h11", "square", "dry_sand", plant="table", plant_table=STEEP_TABLE, crawler="large"),
-    Condition("h12", "slalom", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, crawler="large"),
+    Condition("h01", "lobes", plant="table", plant_table=STEEP_TABLE, crawler="large", noise_scale=4.0),
+    Condition("h02", "lobes", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h03", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=3.0),
+    Condition("h04", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h05", "lobes", plant="table", plant_table=STEEP_TABLE, noise_scale=3.0),
+    Condition("h06", "lobes", "packed_dirt", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h07", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h08", "figure-eight", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h09", "figure-eight", plant="table", plant_table=STEEP_TABLE, crawler="large",
+              noise_scale=4.0),
 )
-"""The hard suite's candidate conditions: where the parameters move fastest (steep slip trends, fast
-alternation of tight and gentle turns, the ground changing mid-turn, the 0.40 m crawler), with the
-simulator's default sensors, so that what separates the sources is their parameters, not the estimator."""
+"""The hard suite: conditions measured to have the oracle far ahead of ekf-icr (<= 0.6x, one seed, before
+admission; the suite's table shows the gap over its seeds). The parameters move fast there: the steep table's
+slips change with every change of curvature (a 0.3 m and a 0.7 m lobe in turn; the lemniscate's smooth
+sweep), and the sensors are noisy (3-4x the simulator's defaults), so that following the parameters from
+the measured motion alone is either slow or noisy. Measured and refused (oracle / ekf-icr 0.65-1.3, one seed):
+the steep table without noise on every scenario (figure-eight, slalom, lobes, lawn-mower, weave, square),
+the Wong plant on slaloms and lobes, the 0.40 m crawler alone, the ground changing mid-turn without noise,
+a 100 ms drive lag, slaloms and lawn-mowers with noise (docs/benchmark.md, "The hard suite")."""
 
 
 def calibration_condition(crawler: str) -> Condition:
