@@ -70,13 +70,15 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
 VARIANTS: list[tuple[str, Changes]] = [
     *((label, (*NO_PLAN, *changes)) for label, changes in BEFORE_PLAN),
     ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)", (("plan_residual", False),)),
-    ("+ the sphere-AR models on the plan model's residual (the default of issue 22)", ()),
+    ("+ the sphere-AR models on the plan model's residual, T' included (plan_tread true)",
+     (("plan_tread", True),)),
     ("default, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
      (("eq6_covariance", False),)),
     ("default, plan_lead_s 0.05 (the parameters for 5 cycles ahead)", (("plan_lead_s", 0.05),)),
     ("default, plan_delay_s 0 (learn at the plan's curvature of this cycle)", (("plan_delay_s", 0.0),)),
     ("default, plan_forgetting 0.995", (("plan_forgetting", 0.995),)),
     ("default, plan_forgetting 0.9995", (("plan_forgetting", 0.9995),)),
+    ("+ T' from its AR model alone, the plan model for the centre only (the default of issue 22)", ()),
 ]
 
 
@@ -84,7 +86,6 @@ def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--conditions", nargs="+")
     parser.add_argument("--max-conditions", type=int)

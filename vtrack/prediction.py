@@ -89,6 +89,7 @@ class PredictorConfig:
     plan_lead_s: float = 0.0  # the controller's parameters are for the plan this far ahead (s)
     plan_delay_s: float = 0.05  # the measured motion follows the plan this late (drives, estimator) (s)
     plan_residual: bool = True  # the sphere-AR models follow the residual (False: the plan model alone)
+    plan_tread: bool = False  # the plan model gives T' too (False: T' from its AR model alone, as before)
     # Weigh each sample by the estimator's covariance carried through Eq. 6 (False: level_noise / |w|)
     eq6_covariance: bool = True
     belt_noise: float = 0.002  # m/s, std of a measured belt speed (the encoders), for Eq. 6's covariance
@@ -357,8 +358,9 @@ class SphereArPredictor:
                  sp * (1.0 + robot.tread * robot.tread))
         if model is None:
             return level
-        spread = model.std(self._kappa_ahead)
-        return tuple(math.hypot(a, b) for a, b in zip(level, spread, strict=True))  # type: ignore[return-value]
+        sx, sy, st = model.std(self._kappa_ahead)
+        return (math.hypot(level[0], sx), math.hypot(level[1], sy),
+                math.hypot(level[2], st) if self._config.plan_tread else level[2])
 
     @property
     def plan_model(self) -> PlanModel | None:
@@ -401,7 +403,9 @@ class SphereArPredictor:
         self._beta_hat, self._gamma_hat = self._initial_sphere
         self._phi_hat = math.atan2(1.0, init.tread)
         if self._plan_model is not None:  # residuals about the model, which starts at the initial robot
-            self._beta_hat = self._gamma_hat = self._phi_hat = 0.0
+            self._beta_hat = self._gamma_hat = 0.0
+            if self._config.plan_tread:
+                self._phi_hat = 0.0
         self._phi_last: float | None = None
         self._sphere_fed = False
         self._direction = 1
@@ -442,7 +446,7 @@ class SphereArPredictor:
             if not cfg.plan_residual:
                 self._predicted = self._bounded(*ahead)
                 return self._predicted
-            base = _coordinates(ahead)
+            base = self._coordinates(ahead)
             self._predicted = self._robot_at(base[0] + self._beta_hat, base[1] + self._gamma_hat,
                                              base[2] + self._phi_hat)
         elif fed:
@@ -455,6 +459,11 @@ class SphereArPredictor:
         gamma = max(-math.pi / 2, min(math.pi / 2, gamma))
         x, y = reconstruct(beta, gamma, x_bound=cfg.x_bound, y_bound=cfg.y_bound)
         return VirtualRobot(x, y, tread_from_angle(phi, cfg.tread_bounds))
+
+    def _coordinates(self, robot: tuple[float, float, float]) -> tuple[float, float, float]:
+        """The residuals' base at a plan model robot: its (beta, gamma, phi), phi 0 without plan_tread."""
+        beta, gamma, phi = _coordinates(robot)
+        return beta, gamma, phi if self._config.plan_tread else 0.0
 
     def _bounded(self, x: float, y: float, tread: float) -> VirtualRobot:
         cfg = self._config
@@ -486,7 +495,7 @@ class SphereArPredictor:
                 v = (cfg.level_noise or 0.005) ** 2 / (omega * omega)
                 variances = (v, v, v)
             model.update(now, omega, h[0], h[1], motion.v_r - motion.v_l, variances)
-            self._base = _coordinates(model.at(now))  # the residuals' base, needed only while feeding
+            self._base = self._coordinates(model.at(now))  # the residuals' base, needed only while feeding
         self._kappa_ahead = ahead
         return model.at(ahead)
 

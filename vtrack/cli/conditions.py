@@ -150,15 +150,15 @@ HARD_CONDITIONS: tuple[Condition, ...] = (
     Condition("h02", "lobes", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
     Condition("h03", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=3.0),
     Condition("h04", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
-    Condition("h05", "lobes", plant="table", plant_table=STEEP_TABLE, noise_scale=3.0),
-    Condition("h06", "lobes", "packed_dirt", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
-    Condition("h07", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
-    Condition("h08", "figure-eight", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
-    Condition("h09", "figure-eight", plant="table", plant_table=STEEP_TABLE, crawler="large",
+    Condition("h05", "lobes", "packed_dirt", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h06", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h07", "figure-eight", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h08", "figure-eight", plant="table", plant_table=STEEP_TABLE, crawler="large",
               noise_scale=4.0),
 )
-"""The hard suite: conditions measured to have the oracle far ahead of ekf-icr (<= 0.6x, one seed, before
-admission; the suite's table shows the gap over its seeds). The parameters move fast there: the steep table's
+"""The hard suite: conditions measured to have the oracle far ahead of ekf-icr (<= 0.6x over 3 seeds; the
+suite's table shows the gap; the lobes on concrete at 3x noise, 0.44 with one seed, 0.65 with three, was
+dropped). The parameters move fast there: the steep table's
 slips change with every change of curvature (a 0.3 m and a 0.7 m lobe in turn; the lemniscate's smooth
 sweep), and the sensors are noisy (3-4x the simulator's defaults), so that following the parameters from
 the measured motion alone is either slow or noisy. Measured and refused (oracle / ekf-icr 0.65-1.3, one seed):
