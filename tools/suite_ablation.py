@@ -112,7 +112,8 @@ def main() -> int:
             continue
         records, _ = run_conditions(conditions, ["predicted"], args.seeds, args.workers, None, changes)
         table = summarise_suite([*reference, *records], ["predicted", *REFERENCES])
-        out[label] = {"changes": dict(changes), "summary": table, "predicted_rms_m": _per_condition(records)}
+        out[label] = {"changes": dict(changes), "summary": table, "predicted_rms_m": _per_condition(records),
+                      "runs": records}
         p = table["controllers"]["predicted"]
         seeds = p["to_oracle"]["median_per_seed"]
         spread = statistics.stdev(seeds) if len(seeds) > 1 else 0.0
