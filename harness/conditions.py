@@ -39,6 +39,9 @@ _CHANGE_BOXES: dict[str, tuple[float, float, float, float]] = {
     "figure-eight": (0.3, -50.0, 50.0, 50.0),  # the demo's map: sand under the first lobe
     "s-curve": (1.5, -50.0, 50.0, 50.0),  # sand from half-way along
     "square": (-50.0, 0.75, 50.0, 50.0),  # sand over the far half (second and third legs)
+    "lobes": (-50.0, 0.3, 50.0, 50.0),  # sand over the tight lobe's far half: the ground changes mid-turn
+    "slalom": (2.4, -50.0, 50.0, 50.0),  # sand from the middle of the third bend (a tight one)
+    "lawn-mower": (1.3, -50.0, 50.0, 50.0),  # sand under the first U-turn, from its first corner
 }
 FACTORS: dict[str, tuple[Any, ...]] = {
     "scenario": ("figure-eight", "square", "s-curve"),
@@ -66,6 +69,7 @@ class Condition:
     scenario: str
     ground: str = "concrete"
     plant: str = "wong"
+    plant_table: str | None = None  # the table plant's table (sim/plants/), None: the default one
     crawler: str = "default"
     cog_offset: float = 0.0  # m, + forward
     noise_scale: float = 1.0  # times the simulator's default sensor noise
@@ -121,7 +125,7 @@ class Condition:
         )
         drive = dataclasses.replace(CRAWLERS[self.crawler][1], lag_tau=self.drive_lag_s)
         return SimConfig(vehicle=self.vehicle(), ground_map=self.ground_map(), seed=seed, noise=noise,
-                         drive=drive, plant=self.plant)
+                         drive=drive, plant=self.plant, plant_table=self.plant_table)
 
     def bridge_config(self) -> BridgeConfig:
         """The vehicle service's configuration: the defaults, with this crawler's vehicle file laid over."""
@@ -137,6 +141,30 @@ def _bridge_config(crawler: str) -> BridgeConfig:
     config = default_config() if path is None else load_config(path)
     return dataclasses.replace(config, sensors=dataclasses.replace(config.sensors,
                                                                    pose_latency_s=SERVICE_POSE_LATENCY_S))
+
+
+STEEP_TABLE = "steep"
+"""The plant table whose slips grow steeply with the turn rate (sim/plants/steep.csv)."""
+HARD_CONDITIONS: tuple[Condition, ...] = (
+    Condition("h01", "lobes", plant="table", plant_table=STEEP_TABLE, crawler="large", noise_scale=4.0),
+    Condition("h02", "lobes", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h03", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=3.0),
+    Condition("h04", "lobes", "grass", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h05", "lobes", "packed_dirt", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h06", "lobes", CHANGE_GROUND, plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h07", "figure-eight", "dry_sand", plant="table", plant_table=STEEP_TABLE, noise_scale=4.0),
+    Condition("h08", "figure-eight", plant="table", plant_table=STEEP_TABLE, crawler="large",
+              noise_scale=4.0),
+)
+"""The hard suite: conditions measured to have the oracle far ahead of ekf-icr (<= 0.6x over 3 seeds; the
+suite's table shows the gap; the lobes on concrete at 3x noise, 0.44 with one seed, 0.65 with three, was
+dropped). The parameters move fast there: the steep table's
+slips change with every change of curvature (a 0.3 m and a 0.7 m lobe in turn; the lemniscate's smooth
+sweep), and the sensors are noisy (3-4x the simulator's defaults), so that following the parameters from
+the measured motion alone is either slow or noisy. Measured and refused (oracle / ekf-icr 0.65-1.3, one seed):
+the steep table without noise on every scenario (figure-eight, slalom, lobes, lawn-mower, weave, square),
+the Wong plant on slaloms and lobes, the 0.40 m crawler alone, the ground changing mid-turn without noise,
+a 100 ms drive lag, slaloms and lawn-mowers with noise (docs/benchmark.md, "The hard suite")."""
 
 
 def calibration_condition(crawler: str) -> Condition:

@@ -35,7 +35,10 @@ from harness.suite import (
 REFERENCES = ["naive", "ekf-icr", "oracle"]
 FIXED_NOISE_NO_MEMORY = (("noise_scale_max", 1.0), ("restart_std", math.inf), ("level_per_direction", False))
 """The level filter of 15 Dec: its configured noise, restarted at the first sample after each pause."""
-VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
+Changes = tuple[tuple[str, object], ...]
+NO_PLAN: Changes = (("plan_model", False),)
+"""The predictor before issue 22, which the rows up to "the default of 16 Dec" measure: no plan model."""
+BEFORE_PLAN: list[tuple[str, Changes]] = [
     (
         "paper structure as before (raw samples into the AR models, horizon 3)",
         (("level_noise", 0.0), ("gate_sigma", 0.0), ("horizon_steps", 3)),
@@ -51,7 +54,7 @@ VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
     ),
     ("+ learnt noise", (("restart_std", math.inf), ("level_per_direction", False))),
     ("+ the level kept through pauses (restart_std 0.03 rad)", (("level_per_direction", False),)),
-    ("+ one level per turning direction (the default)", ()),
+    ("+ one level per turning direction (the default of 16 Dec)", ()),
     ("default without the gate", (("gate_sigma", 0.0),)),
     ("default, horizon 5: one period + the drives' ~40 ms response", (("horizon_steps", 5),)),
     ("default + calibrated prior (the [fixed] robot of the crawler's config)", (("calibrated_prior", True),)),
@@ -64,12 +67,26 @@ VARIANTS: list[tuple[str, tuple[tuple[str, object], ...]]] = [
     ("default + a level linear in |w| (level_slope_std 0.01)", (("level_slope_std", 0.01),)),
     ("default, forgetting 0.995 instead of 0.99", (("forgetting", 0.995),)),
 ]
+VARIANTS: list[tuple[str, Changes]] = [
+    *((label, (*NO_PLAN, *changes)) for label, changes in BEFORE_PLAN),
+    ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)", (("plan_residual", False),)),
+    ("+ the sphere-AR models on the plan model's residual, T' included (plan_tread true)",
+     (("plan_tread", True),)),
+    ("default, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
+     (("eq6_covariance", False),)),
+    ("default, plan_lead_s 0.05 (the parameters for 5 cycles ahead)", (("plan_lead_s", 0.05),)),
+    ("default, plan_delay_s 0 (learn at the plan's curvature of this cycle)", (("plan_delay_s", 0.0),)),
+    ("default, plan_forgetting 0.995", (("plan_forgetting", 0.995),)),
+    ("default, plan_forgetting 0.9995", (("plan_forgetting", 0.9995),)),
+    ("+ T' from its AR model alone, the plan model for the centre only (the default of issue 22)", ()),
+]
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--suite", default="robust", help="robust (default) or hard")
     parser.add_argument("--conditions", nargs="+")
     parser.add_argument("--max-conditions", type=int)
     parser.add_argument("--seeds", type=int, default=3)
@@ -80,7 +97,7 @@ def main() -> int:
     parser.add_argument("--tables", action="store_true",
                         help="also print each variant's suite tables and targets (with the references)")
     args = parser.parse_args()
-    conditions = select_conditions(args.conditions, args.max_conditions)
+    conditions = select_conditions(args.conditions, args.max_conditions, args.suite)
     started = time.perf_counter()
     if args.reference is not None:
         names = {c.name for c in conditions}
@@ -95,7 +112,8 @@ def main() -> int:
             continue
         records, _ = run_conditions(conditions, ["predicted"], args.seeds, args.workers, None, changes)
         table = summarise_suite([*reference, *records], ["predicted", *REFERENCES])
-        out[label] = {"changes": dict(changes), "summary": table, "predicted_rms_m": _per_condition(records)}
+        out[label] = {"changes": dict(changes), "summary": table, "predicted_rms_m": _per_condition(records),
+                      "runs": records}
         p = table["controllers"]["predicted"]
         seeds = p["to_oracle"]["median_per_seed"]
         spread = statistics.stdev(seeds) if len(seeds) > 1 else 0.0
@@ -109,8 +127,8 @@ def main() -> int:
         )
         print(rows[-1], flush=True)
         if args.tables:
-            print(f"\n### {label}\n\n{suite_markdown(table)}\n\n{targets_markdown(suite_targets(table))}\n",
-                  flush=True)
+            checks = targets_markdown(suite_targets(table, args.suite))
+            print(f"\n### {label}\n\n{suite_markdown(table)}\n\n{checks}\n", flush=True)
     eq6 = table["eq6"]
     print(
         f"\n{len(conditions)} conditions x {args.seeds} seeds, {time.perf_counter() - started:.0f} s; "
