@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# tests/guest/ runs inside the VM (tools/vm.py; tests/test_vm.py boots it and reports its results).
+collect_ignore = [] if os.environ.get("VTRACK_IN_GUEST") == "1" else ["guest"]
 
 
 @pytest.fixture(scope="module", params=["c", "python"])

@@ -1,0 +1,83 @@
+"""The tests of tests/guest/, run inside a Linux guest with SocketCAN (tools/vm.py): one boot per guest
+test file, pytest inside it, each guest test reported here as a test of its own (skipped with the
+reason where qemu-system-x86_64, vng or a kernel with the CAN modules is missing)."""
+
+from __future__ import annotations
+
+import ast
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.test_fw_core import load_tool
+
+pytestmark = pytest.mark.slow
+
+vm = load_tool("vm")
+GUEST = Path(__file__).resolve().parent / "guest"
+
+
+def guest_tests(path: Path) -> list[str]:
+    """The test functions a guest test file defines (read without importing it)."""
+    tree = ast.parse(path.read_text())
+    return [node.name for node in tree.body if isinstance(node, ast.FunctionDef)
+            and node.name.startswith("test_")]
+
+
+CASES = [(path.name, name) for path in sorted(GUEST.glob("test_*.py")) for name in guest_tests(path)]
+
+
+@dataclass
+class GuestRun:
+    """One guest's pytest run: its outcome per test (JUnit XML) and its output."""
+
+    result: Any  # tools/vm.py's GuestResult
+    outcomes: dict[str, tuple[str, str]]  # test name: (passed|failed|skipped, message)
+
+
+def _outcomes(junit: Path) -> dict[str, tuple[str, str]]:
+    outcomes: dict[str, tuple[str, str]] = {}
+    if not junit.exists():
+        return outcomes
+    for case in ET.parse(junit).getroot().iter("testcase"):
+        kind, text = "passed", ""
+        for child in case:
+            if child.tag in ("failure", "error", "skipped"):
+                kind = "skipped" if child.tag == "skipped" else "failed"
+                text = (child.get("message") or "") + "\n" + (child.text or "")
+        out = case.find("system-out")
+        if out is not None and out.text:
+            text += "\n--- guest stdout ---\n" + out.text
+        outcomes[case.get("name", "").split("[")[0]] = (kind, text)
+    return outcomes
+
+
+@pytest.fixture(scope="module")
+def guest_runs() -> dict[str, GuestRun]:
+    """Guest runs by file name, each booted on first use."""
+    return {}
+
+
+@pytest.mark.parametrize(("file", "name"), CASES, ids=[f"{f.removesuffix('.py')}::{n}" for f, n in CASES])
+def test_guest(file: str, name: str, guest_runs: dict[str, GuestRun],
+               tmp_path_factory: pytest.TempPathFactory) -> None:
+    reason = vm.missing()
+    if reason:
+        pytest.skip(reason)
+    if file not in guest_runs:
+        share = tmp_path_factory.mktemp(f"vm-{Path(file).stem}")
+        result = vm.pytest_in_guest([f"tests/guest/{file}"], share)
+        print(f"\nguest {file}: exit {result.returncode}, {result.wall_s:.0f} s with the boot")
+        guest_runs[file] = GuestRun(result, _outcomes(share / "junit.xml"))
+    run = guest_runs[file]
+    if name not in run.outcomes:
+        pytest.fail(f"{file}::{name} did not run in the guest (exit {run.result.returncode}):\n"
+                    f"{run.result.output[-6000:]}")
+    kind, text = run.outcomes[name]
+    if kind == "skipped":
+        pytest.skip(f"in the guest: {text.strip().splitlines()[0] if text.strip() else 'skipped'}")
+    print(text)
+    assert kind == "passed", f"{file}::{name} failed in the guest:\n{text[-8000:]}"

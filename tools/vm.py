@@ -1,0 +1,211 @@
+"""A Linux guest with SocketCAN for the tests: Debian's kernel under QEMU over a snapshot of this machine.
+
+    .venv/bin/python tools/vm.py shell               # a root shell in the guest (vcan0 is up; exit leaves)
+    .venv/bin/python tools/vm.py run 'candump -h'    # one command; its output and exit code
+    .venv/bin/python tools/vm.py pytest tests/guest/test_socketcan.py -x   # guest tests by hand
+
+The host kernel of the test machines has no SocketCAN. virtme-ng (PyPI, the `vng` command) boots an
+installed kernel (Debian's linux-image-amd64, with vcan, slcan and can-raw modules) with this machine's
+root filesystem as its root, copy-on-write: /etc, /usr, /var, /tmp, ... are tmpfs overlays in the guest,
+everything else (the checkout and its .venv) read-only, and one shared directory (`share`) writable,
+through which scripts go in and results come back. Networking: vng's default, QEMU's `-net none`: the
+guest has its own loopback and nothing else (zenoh tests listen on the guest's 127.0.0.1).
+
+KVM hangs on the project's machines (nested virtualisation), so the guest runs under TCG, ~5x slower,
+unless VTRACK_VM_KVM=1. A boot costs 20-80 s (most of it virtme-ng's init: systemd-tmpfiles and udev
+over 9p), so the tests boot once per guest test file and run pytest inside (`pytest_in_guest`).
+Needs qemu-system-x86_64 (Debian qemu-system-x86), linux-image-amd64, kmod, can-utils (.ci/run installs
+them) and virtme-ng (the dev extra); `missing()` says what is not there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+CAN_MODULES = ("vcan", "slcan", "can-raw")
+MEMORY = "2G"
+CPUS = 2
+BOOT_TIMEOUT_S = 600.0  # a boot alone takes up to ~80 s on a loaded 2-core machine
+RESULT = "exit-code"  # file in the share holding the script's exit code
+APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils"
+# Inside the guest: the service and the tests find the checkout and its .venv like on the host.
+GUEST_ENV = {"PYTHONDONTWRITEBYTECODE": "1", "VTRACK_IN_GUEST": "1"}
+
+
+@dataclass(frozen=True)
+class Machine:
+    """What boots a guest: the vng command and an installed kernel with SocketCAN modules."""
+
+    vng: Path
+    kernel: Path
+    release: str
+    kvm: bool
+
+    def command(self, script: Path, share: Path, *, interactive: bool = False) -> list[str]:
+        """vng's command line: this kernel, no network but loopback, `share` writable, `script` run."""
+        argv = [str(self.vng), "--run", str(self.kernel), "--cpus", str(CPUS), "--memory", MEMORY,
+                "--force-9p", "--rwdir", str(share)]
+        if not self.kvm:
+            argv.append("--disable-kvm")
+        return [*argv, "--exec", f"sh {shlex.quote(str(script))}"] if not interactive else argv
+
+
+@dataclass(frozen=True)
+class GuestResult:
+    """A guest script's exit code and output (stdout and stderr), and the boot's wall time."""
+
+    returncode: int
+    output: str
+    wall_s: float
+
+
+def _kernel_with_can() -> tuple[Path, str] | str:
+    """The newest /boot/vmlinuz-* whose /lib/modules has the SocketCAN modules, or why there is none."""
+    kernels = sorted(Path("/boot").glob("vmlinuz-*"), key=lambda p: p.stat().st_mtime, reverse=True)
+    if not kernels:
+        return f"no kernel in /boot (Debian: apt-get install {APT_PACKAGES})"
+    for kernel in kernels:
+        release = kernel.name.removeprefix("vmlinuz-")
+        modules = Path("/lib/modules") / release
+        have = {p.name.split(".ko")[0] for p in modules.rglob("*.ko*")} if modules.is_dir() else set()
+        if all(m.replace("-", "_") in have or m in have for m in CAN_MODULES) and os.access(kernel, os.R_OK):
+            return kernel, release
+    return f"no kernel in /boot has the modules {', '.join(CAN_MODULES)} in /lib/modules/RELEASE"
+
+
+def find_vng() -> Path | None:
+    """vng beside this Python (the project's .venv) or on PATH."""
+    beside = Path(sys.executable).parent / "vng"
+    found = beside if beside.exists() else shutil.which("vng")
+    return Path(found) if found else None
+
+
+def missing() -> str | None:
+    """Why no guest can be booted here, in one line; None when everything is installed."""
+    if shutil.which("qemu-system-x86_64") is None:
+        return f"qemu-system-x86_64 not installed (Debian: apt-get install {APT_PACKAGES})"
+    if find_vng() is None:
+        return "vng not installed (virtme-ng, in the dev extra: make test installs it)"
+    kernel = _kernel_with_can()
+    if isinstance(kernel, str):
+        return kernel
+    return None
+
+
+def machine() -> Machine:
+    """The Machine of this host (call `missing()` first)."""
+    vng = find_vng()
+    kernel = _kernel_with_can()
+    assert vng is not None and not isinstance(kernel, str), missing()
+    return Machine(vng, kernel[0], kernel[1], kvm=os.environ.get("VTRACK_VM_KVM") == "1")
+
+
+def _prologue(share: Path) -> str:
+    """Shell run first in the guest: the checkout as working directory, its .venv first on PATH, the
+    CAN modules loaded, vcan0 up."""
+    exports = " ".join(f"{k}={shlex.quote(v)}" for k, v in GUEST_ENV.items())
+    venv = REPO / ".venv" / "bin"
+    return (f"export {exports} VTRACK_VM_SHARE={shlex.quote(str(share))} "
+            f"PATH={shlex.quote(str(venv))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
+            f"cd {shlex.quote(str(REPO))}\n"
+            "ip link set lo up\n"
+            f"modprobe -a {' '.join(CAN_MODULES)}\n")
+
+
+def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT_S,
+        host: Machine | None = None) -> GuestResult:
+    """Boot a guest, run `script` (sh) in it from the checkout, power off; its exit code and output.
+
+    share: a host directory the guest may write (VTRACK_VM_SHARE in the script); a temporary one if
+    None. A guest that does not finish within `timeout` is killed (returncode -9)."""
+    host = host or machine()
+    with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
+        share = share or Path(scratch)
+        share.mkdir(parents=True, exist_ok=True)
+        body = share / "guest-script.sh"
+        log, code = share / "guest-output.txt", share / RESULT
+        code.unlink(missing_ok=True)
+        body.write_text(f"{_prologue(share)}( {script}\n) > {shlex.quote(str(log))} 2>&1 < /dev/null\n"
+                        f"echo $? > {shlex.quote(str(code))}\n")
+        env = {**os.environ, "PATH": f"{host.vng.parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"}
+        start = time.monotonic()
+        proc = subprocess.Popen(host.command(body, share), cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            console, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)  # vng's own process group: qemu and its helpers
+            console, _ = proc.communicate()
+        wall = time.monotonic() - start
+        output = log.read_text(errors="replace") if log.exists() else ""
+        if code.exists() and code.read_text().strip().lstrip("-").isdigit():
+            return GuestResult(int(code.read_text()), output, wall)
+        console_text = console.decode(errors="replace")[-4000:]
+        return GuestResult(-9 if proc.returncode in (None, -9) else 255,
+                           f"{output}\n[the guest script did not finish; vng exit {proc.returncode}]\n"
+                           f"{console_text}", wall)
+
+
+def pytest_in_guest(args: list[str], share: Path, *, timeout: float = BOOT_TIMEOUT_S) -> GuestResult:
+    """One boot: the project's pytest with `args` (paths, options) inside the guest, its JUnit XML at
+    share/junit.xml."""
+    args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "--basetemp", "/tmp/guest-pytest",
+            "--junitxml", str(share / "junit.xml")]
+    return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout)
+
+
+def shell() -> int:
+    """An interactive root shell in the guest (vng's console); `. SHARE/setup.sh` sets it up as the
+    tests' guests are (checkout, .venv on PATH, CAN modules, vcan0 up)."""
+    host = machine()
+    with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
+        setup = Path(scratch) / "setup.sh"
+        vcan0 = "ip link add dev vcan0 type vcan && ip link set vcan0 up\n"
+        setup.write_text(_prologue(Path(scratch)) + vcan0)
+        print(f"vm: in the guest run `. {setup}` (checkout, .venv, vcan0); `exit` powers it off",
+              file=sys.stderr)
+        env = {**os.environ, "PATH": f"{host.vng.parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"}
+        return subprocess.call(host.command(setup, Path(scratch), interactive=True), cwd=REPO, env=env)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="VTRACK_VM_KVM=1 uses KVM (it hangs where virtualisation is "
+                                            "nested); TCG otherwise.")
+    sub = parser.add_subparsers(dest="what", required=True)
+    sub.add_parser("shell", help="an interactive root shell in the guest")
+    one = sub.add_parser("run", help="run one shell command in the guest; its output and exit code")
+    one.add_argument("command")
+    tests = sub.add_parser("pytest", help="pytest inside the guest (arguments passed on)")
+    tests.add_argument("args", nargs=argparse.REMAINDER)
+    args = parser.parse_args(argv)
+    reason = missing()
+    if reason:
+        print(f"vm: {reason}", file=sys.stderr)
+        return 3
+    if args.what == "shell":
+        return shell()
+    with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as share:
+        if args.what == "run":
+            result = run(args.command, share=Path(share))
+        else:
+            result = pytest_in_guest(args.args or ["tests/guest"], Path(share))
+    sys.stdout.write(result.output)
+    print(f"[guest exit {result.returncode}, {result.wall_s:.0f} s with the boot]", file=sys.stderr)
+    return result.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
