@@ -8,6 +8,10 @@ not scheduled still carries the time it arrived; a bus without such timestamps (
 MAX_STAMP_AGE_S old or in the future) gets the time the listener saw it. A bus error (an
 exception from the bus, or a bus-off error frame) is reported, the bus is shut down and reopened with
 exponential backoff by a supervisor thread; meanwhile `healthy` is False and the loop brakes.
+One episode (from the first error until a frame is sent again) is counted and logged once, with its
+cause in words where the errno says it (a USB-CAN adapter's interface down, unplugged, its transmit
+queue full); the reopen attempts and the errors of a bus that is reopened but still failing are not
+logged again, and the backoff keeps doubling across them.
 `--can-log` records all traffic, both directions, through python-can's Logger (format by extension),
 written from its own thread: each frame once, the ones we sent marked Tx (the echo of our own frames
 that some buses, udp_multicast among them, deliver back is recognised and not logged again).
@@ -15,6 +19,7 @@ that some buses, udp_multicast among them, deliver back is recognised and not lo
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import queue
@@ -39,6 +44,15 @@ ECHOES_KEPT = 64  # sent frames remembered for recognising their echo (buses wit
 
 Stamped = tuple[float, can.Message]
 
+# What an errno of a failed send or receive means on a CAN interface (SocketCAN; USB-CAN adapters).
+CAUSES = {
+    errno.ENETDOWN: "CAN interface {channel} is down",
+    errno.ENODEV: "CAN interface {channel} is gone (adapter unplugged?)",
+    errno.ENXIO: "CAN interface {channel} is gone (adapter unplugged?)",
+    errno.ENOBUFS: "CAN transmit queue of {channel} is full (does any node acknowledge?)",
+}
+SEND_TIMEOUT_S = 0.005  # a frame the interface does not take within this is not sent: the queue is full
+
 
 class CanOpenError(RuntimeError):
     """The bus could not be opened (bad configuration, missing interface, no such channel)."""
@@ -59,16 +73,34 @@ def open_bus(config: CanConfig) -> can.BusABC:
         raise CanOpenError(f"cannot open the CAN bus ({where}): {exc}") from None
 
 
+def resolved_config(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The bus configuration python-can makes of `kwargs` with its config file and CAN_* variables."""
+    try:
+        return dict(can.util.load_config(config=kwargs))
+    except (can.CanError, ValueError, OSError):
+        return kwargs
+
+
 def describe(bus: can.BusABC, kwargs: dict[str, Any]) -> str:
     """The interface and channel a bus was opened on (python-can's configuration resolved), and the
     bus's own description where it has one."""
-    try:
-        resolved = can.util.load_config(config=kwargs)
-    except (can.CanError, ValueError, OSError):
-        resolved = kwargs
+    resolved = resolved_config(kwargs)
     text = f"interface {resolved.get('interface')}, channel {resolved.get('channel')}"
     info = bus.channel_info
     return text if info in ("", "unknown") else f"{text} ({info})"
+
+
+def failure_cause(exc: BaseException, channel: str) -> str:
+    """A bus exception in words: what its errno means on `channel` (CAUSES), then python-can's text.
+    python-can's socketcan reports a send that found no room within its timeout as "Transmit buffer
+    full", without an errno: a full transmit queue too."""
+    code = getattr(exc, "error_code", None)
+    if code is None and isinstance(exc.__cause__, OSError):
+        code = exc.__cause__.errno
+    if code is None and "buffer full" in str(exc).lower():
+        code = errno.ENOBUFS
+    cause = CAUSES.get(code) if code is not None else None
+    return f"{cause.format(channel=channel)} ({exc})" if cause else f"{type(exc).__name__}: {exc}"
 
 
 class CanLog:
@@ -123,7 +155,7 @@ class _StampingListener(can.Listener):
         self._owner._received(msg)
 
     def on_error(self, exc: Exception) -> None:
-        self._owner._bus_failed(f"{type(exc).__name__}: {exc}")
+        self._owner._bus_failed(failure_cause(exc, self._owner.channel))
         self._owner._stopping.wait(0.05)  # do not spin on a dead bus until the supervisor takes it down
 
 
@@ -151,7 +183,10 @@ class CanIO:
         self._failure = threading.Event()
         self._stopping = threading.Event()
         self._supervisor: threading.Thread | None = None
-        self.errors = 0  # bus errors reported (exceptions, bus-off)
+        self._episode_since: float | None = None  # loop-clock time the current bus fault began
+        self._backoff = config.reopen_min_s
+        self.channel = str(resolved_config(config.bus_kwargs()).get("channel") or "?")
+        self.errors = 0  # bus fault episodes (exceptions, bus-off), each counted and logged once
         self.error_frames = 0
         self.reopens = 0
         self.tx_failed = 0
@@ -221,11 +256,25 @@ class CanIO:
         return count > 0
 
     def _bus_failed(self, reason: str) -> None:
-        if not self._failure.is_set():
+        if self._failure.is_set():
+            return
+        self.last_error = reason
+        if self._episode_since is None:
+            self._episode_since = self._clock()
             self.errors += 1
-            self.last_error = reason
             log.error("CAN bus error (braking, reopening): %s", reason)
-            self._failure.set()
+        else:  # the reopened bus still fails: the same episode
+            log.debug("CAN bus still failing: %s", reason)
+        self._failure.set()
+
+    def _bus_working(self) -> None:
+        """A frame went out: the fault episode, if any, is over."""
+        since = self._episode_since
+        if since is not None:
+            self._episode_since = None
+            self._backoff = self._config.reopen_min_s
+            log.info("CAN bus working again after %.1f s (%d reopen(s) so far)", self._clock() - since,
+                     self.reopens)
 
     def _supervise(self) -> None:
         while not self._stopping.is_set():
@@ -234,17 +283,16 @@ class CanIO:
             if self._stopping.is_set():
                 return
             self._detach()
-            backoff = self._config.reopen_min_s
-            while not self._stopping.wait(backoff):
+            while not self._stopping.wait(self._backoff):
+                self._backoff = min(2.0 * self._backoff, self._config.reopen_max_s)
                 try:
                     bus = self._factory()
                 except CanOpenError as exc:
-                    log.warning("CAN bus still unavailable, next attempt in %.1f s: %s", backoff, exc)
-                    backoff = min(2.0 * backoff, self._config.reopen_max_s)
+                    log.debug("CAN bus still unavailable, next attempt in %.1f s: %s", self._backoff, exc)
                     continue
                 self._attach(bus)
                 self.reopens += 1
-                log.info("CAN bus reopened: %s", describe(bus, self._config.bus_kwargs()))
+                log.debug("CAN bus reopened: %s", describe(bus, self._config.bus_kwargs()))
                 self._failure.clear()
                 break
 
@@ -271,14 +319,16 @@ class CanIO:
             if self._can_log is not None:
                 self._remember_sent(msg)  # before sending: the echo may be back before send() returns
             try:
-                bus.send(msg, timeout=0.005)
+                bus.send(msg, timeout=SEND_TIMEOUT_S)
             except can.CanError as exc:
                 self.tx_failed += 1
-                self._bus_failed(f"send failed: {exc}")
+                self._bus_failed(f"send failed: {failure_cause(exc, self.channel)}")
                 continue
             sent += 1
             if self._can_log is not None:
                 self._can_log.put(msg)
+        if sent and self._episode_since is not None:
+            self._bus_working()
         return sent
 
     def stop(self) -> None:

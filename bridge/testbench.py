@@ -132,7 +132,11 @@ class Bench:
         vehicle_id: str = "crawler1",
         bridge_env: dict[str, str] | None = None,
         zenoh_bridge: dict[str, Any] | None = None,
+        startup_s: float = 30.0,
     ) -> None:
+        """startup_s: how long the processes may take to come up (zenoh reachable): longer in an
+        emulated guest, where the first imports over 9p take a minute."""
+        self.startup_s = startup_s
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.truth_path = self.workdir / "truth.csv"
@@ -198,8 +202,8 @@ class Bench:
         self.start_bridge()
         return self
 
-    def _connect(self, config: zenoh.Config, timeout: float = 30.0) -> zenoh.Session:
-        end = time.monotonic() + timeout
+    def _connect(self, config: zenoh.Config) -> zenoh.Session:
+        end = time.monotonic() + self.startup_s
         while True:
             try:
                 session = zenoh.open(config)

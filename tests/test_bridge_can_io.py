@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
+import logging
 import time
 import uuid
 from collections.abc import Callable
@@ -12,7 +14,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bridge.can_io import CanIO, CanLog, CanOpenError, open_bus
+from bridge.can_io import CanIO, CanLog, CanOpenError, failure_cause, open_bus
 from bridge.config import default_config
 from bridge.testbench import GROUP, free_udp_port
 
@@ -128,6 +130,56 @@ def test_bus_error_is_reported_and_the_bus_reopened_with_backoff() -> None:
     finally:
         io.stop()
         crawler.shutdown()
+
+
+def test_a_fault_episode_is_counted_and_logged_once_across_its_reopen_attempts(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """An adapter unplugged for a while (issue 21): the bus fails, cannot be opened twice, opens but fails
+    again, then works. One ERROR, one episode, no warning per attempt; the next fault is a new episode."""
+    channel = f"vtrack-episode-{uuid.uuid4().hex}"
+    opened: list[can.BusABC] = []
+    refusals = [2]
+
+    def factory() -> can.BusABC:
+        if refusals[0] > 0:
+            refusals[0] -= 1
+            raise CanOpenError("cannot open the CAN bus (channel vcan0): [Errno 19] No such device")
+        opened.append(can.Bus(interface="virtual", channel=channel))
+        return opened[-1]
+
+    config = dataclasses.replace(default_config().can, reopen_min_s=0.01, reopen_max_s=0.04)
+    refusals[0] = 0
+    io = CanIO(config, bus_factory=factory)
+    caplog.set_level(logging.DEBUG, logger="bridge.can_io")
+    try:
+        io.start()
+        refusals[0] = 2
+        opened[0].shutdown()  # the interface goes: recv fails, the first two reopen attempts are refused
+        assert _wait_for(lambda: len(opened) == 2)
+        opened[1].shutdown()  # reopened but failing still (an interface that is down): the same episode
+        assert _wait_for(lambda: len(opened) == 3 and io.healthy)
+        assert io.send([_frame(0x100)]) == 1, "the bus works again: the episode ends"
+        assert io.errors == 1 and io.reopens == 2
+        opened[2].shutdown()
+        assert _wait_for(lambda: io.errors == 2), "a fault after the bus worked is a new episode"
+    finally:
+        io.stop()
+    errors = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert [r.levelname for r in errors] == ["ERROR", "ERROR"], [r.getMessage() for r in errors]
+    assert all(r.exc_info is None for r in caplog.records), "no traceback"
+    assert any("CAN bus working again after" in r.getMessage() for r in caplog.records)
+
+
+def test_failure_causes_name_the_interface_from_the_errno() -> None:
+    down = can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+    assert failure_cause(down, "can0").startswith("CAN interface can0 is down (")
+    gone = can.CanOperationError("Failed to transmit: No such device or address", errno.ENXIO)
+    assert failure_cause(gone, "can0").startswith("CAN interface can0 is gone (adapter unplugged?)")
+    full = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+    assert failure_cause(full, "can0").startswith("CAN transmit queue of can0 is full")
+    assert failure_cause(can.CanOperationError("Transmit buffer full"), "can0").startswith(
+        "CAN transmit queue of can0 is full")
+    assert failure_cause(can.CanOperationError("odd"), "can0") == "CanOperationError: odd"
 
 
 def test_bus_off_error_frame_triggers_a_reopen() -> None:

@@ -3,6 +3,7 @@ noise larger than configured (the simulator's sensors at 1x, 2x, 4x) and genuine
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -250,6 +251,23 @@ def test_a_covariance_blow_up_is_reported_diverged(truth: Truth) -> None:
     estimator.reset(Pose2D(0.0, 0.0, 0.0))
     statuses = [c.status.diverged for c in simulate(estimator, truth, 10.0, seed=6, silent="pose")]
     assert not statuses[0] and statuses[-1]  # dead reckoning without fixes: position std grows past 0.1 m
+
+
+def test_a_silent_crawler_is_stale_not_diverged_and_its_return_starts_the_filter_afresh(truth: Truth) -> None:
+    """The CAN interface down (issue 21): nothing arrives, the covariance grows past its bound by
+    prediction alone. That is a silent crawler (stale, not converged), not a lost filter; when the
+    frames come back the filter starts again from the first pose fix and converges."""
+    config = dataclasses.replace(MATCHED, diverged_velocity_std=2.0)
+    estimator = StateEstimator(config)
+    simulate(estimator, truth, 3.0, seed=1)
+    silence = [estimator.estimate(3.0 + 0.01 * k) for k in range(1, 1501)]  # 15 s, nothing fed
+    assert silence[-1].covariance[3, 3] > config.diverged_velocity_std**2  # past the bound
+    assert not any(e.status.diverged for e in silence)
+    assert set(silence[-1].status.stale) == set(config.required) and not silence[-1].status.converged
+    back = simulate(estimator, truth, 2.0, seed=12, start=18.0)
+    assert not any(c.status.diverged for c in back)
+    assert back[-1].status.converged and not back[-1].status.stale
+    assert math.hypot(*back[-1].error[:2]) < 0.02
 
 
 def test_quality_zero_is_skipped_and_lower_quality_weighs_less(truth: Truth) -> None:

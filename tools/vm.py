@@ -190,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     one.add_argument("command")
     tests = sub.add_parser("pytest", help="pytest inside the guest (arguments passed on)")
     tests.add_argument("args", nargs=argparse.REMAINDER)
+    for each in (one, tests):
+        each.add_argument("--share", type=Path, help="keep what the guest writes ($VTRACK_VM_SHARE) here")
     args = parser.parse_args(argv)
     reason = missing()
     if reason:
@@ -197,11 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     if args.what == "shell":
         return shell()
-    with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as share:
+    with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
+        share = (args.share or Path(scratch)).resolve()
         if args.what == "run":
-            result = run(args.command, share=Path(share))
+            result = run(args.command, share=share)
         else:
-            result = pytest_in_guest(args.args or ["tests/guest"], Path(share))
+            result = pytest_in_guest(args.args or ["tests/guest"], share)
     sys.stdout.write(result.output)
     print(f"[guest exit {result.returncode}, {result.wall_s:.0f} s with the boot]", file=sys.stderr)
     return result.returncode

@@ -50,6 +50,11 @@ absolute sensor (pose, ground velocity) whose samples fail the gate even at that
 max_consecutive_rejections times in a row, means the filter is lost (a jump, a wrong sign, a frozen
 or garbage sensor): diverged, with the reason.
 
+A crawler that goes silent (every required sensor beyond its timeout, as while the CAN interface is
+down) is stale, not diverged, although the covariance grows past its bound by prediction alone: the
+bound judges a filter that is fed. When samples come again the filter starts afresh (`reset()`, the
+first pose fix sets the pose), as at start-up: what it predicted across the silence is no prior.
+
 Out-of-order data: a sample older than the filter time by at most late_tolerance is applied at
 the filter time (no predicting back); older ones are dropped and counted as rejected and late
 (pose fixes: older than the ring buffer). Non-finite samples are rejected and counted; a
@@ -341,6 +346,7 @@ class StateEstimator:
         self._seen_velocity = False
         self._diverged = False
         self._diverged_reason = ""
+        self._silent = False  # every required sensor silent beyond its timeout at the last estimate
         # Per measurement row: lambda's running estimate, and the variance's scale factor max(1, lambda).
         self._scale_mean = [1.0] * len(_H_ALL)
         self._scale = [1.0] * len(_H_ALL)
@@ -419,6 +425,10 @@ class StateEstimator:
         """Fuse everything queued up to t, predict to t and report (never predicts backwards)."""
         if not math.isfinite(t):
             raise NonFiniteError(f"estimate time must be finite, got {t!r}")
+        if self._silent and self._pending:  # the crawler talks again after a silence: start afresh
+            pending = self._pending
+            self.reset()
+            self._pending = pending
         if self._t is None:
             self._t = self._t_origin = t
         self._process(t)
@@ -666,13 +676,18 @@ class StateEstimator:
         d = P.diagonal().tolist()
         position_var, velocity_var = max(d[_X], d[_Y]), max(d[_VX], d[_VY])
         finite = math.isfinite(sum(x) + float(P.sum()))
-        if (not finite or position_var > cfg.diverged_position_std**2
-                or velocity_var > cfg.diverged_velocity_std**2) and not self._diverged:
-            self._diverged = True
-            self._diverged_reason = "non-finite state" if not finite else "covariance beyond its bound"
         origin = self._t_origin if self._t_origin is not None else t
         last_seen = self._last_seen
         stale = tuple(name for name, timeout in self._timeouts if t - last_seen.get(name, origin) > timeout)
+        # The covariance grows without bound when nothing is measured: while every required sensor is
+        # silent that is no divergence but a crawler that does not talk (stale; not converged).
+        fed = len(stale) < len(self._timeouts)
+        self._silent = not fed
+        blown = fed and (position_var > cfg.diverged_position_std**2
+                         or velocity_var > cfg.diverged_velocity_std**2)
+        if (not finite or blown) and not self._diverged:
+            self._diverged = True
+            self._diverged_reason = "non-finite state" if not finite else "covariance beyond its bound"
         converged = bool(self._seen_pose and self._seen_velocity and not self._diverged
                          and position_var <= cfg.converged_position_std**2
                          and d[_TH] <= cfg.converged_heading_std**2
