@@ -236,6 +236,7 @@ class CanIO:
         stamp = msg.timestamp - (time.time() - now)  # the bus's receive time on the loop clock
         self._rx.put((stamp if now - MAX_STAMP_AGE_S <= stamp <= now else now, msg))
         if self._can_log is not None and not self._is_echo(msg):
+            msg.is_rx = True  # SocketCAN marks frames of other local sockets (vcan) as not received
             self._can_log.put(msg)
 
     def _remember_sent(self, msg: can.Message) -> None:

@@ -183,6 +183,7 @@ class Service:
             if cycle % telemetry_every == 0:
                 telemetry = self.loop.telemetry(self.clock())
                 telemetry["realtime"] = self.realtime.as_dict()
+                telemetry["can"] = self.can.status()
                 self.api.publish_telemetry(self._with_wall(telemetry))
             if watchdog_every and cycle % watchdog_every == 0:
                 self.notifier.watchdog()

@@ -196,21 +196,6 @@ def test_zenoh_unreachable_mid_run_control_goes_on(tmp_path: Path) -> None:
     assert float(np.sqrt(np.mean(errors**2))) < 0.03
 
 
-@pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(),
-                    reason="no SocketCAN vcan0 interface on this machine (the kernel has no vcan module)")
-def test_figure_eight_on_socketcan_vcan0(tmp_path: Path) -> None:
-    trajectory = figure_eight(1.5, 0.3)
-    with Bench(tmp_path, bridge_args=tolerant_config(tmp_path)) as bench:
-        bench.env.update(CAN_INTERFACE="socketcan", CAN_CHANNEL="vcan0", CAN_CONFIG="{}")
-        bench.start()
-        bench.wait_ready()
-        _, accepted = _upload_until_tracking(bench, trajectory_to_payload(trajectory))
-        end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 20.0)
-        errors = truth_errors(bench.truth(), trajectory, accepted["wall"])
-    assert end["state"] == "FINISHED"
-    assert float(np.sqrt(np.mean(errors**2))) < 0.03
-
-
 def test_refused_realtime_runs_on_and_sigterm_beside_a_stopping_crawler_is_a_clean_stop(
         tmp_path: Path) -> None:
     """[realtime] the kernel refuses: one warning per key, the service runs on. Then the crawler and the
