@@ -39,8 +39,12 @@ CPUS = 2
 BOOT_TIMEOUT_S = 600.0  # a boot alone takes up to ~80 s on a loaded 2-core machine
 RESULT = "exit-code"  # file in the share holding the script's exit code
 APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils"
-# Inside the guest: the service and the tests find the checkout and its .venv like on the host.
-GUEST_ENV = {"PYTHONDONTWRITEBYTECODE": "1", "VTRACK_IN_GUEST": "1"}
+# Inside the guest: the service and the tests find the checkout and its .venv like on the host. The
+# checkout is read-only there, so numba cannot cache what it compiles; under TCG compiling the
+# simulator's core takes minutes. It is compiled on the host for a generic CPU (`prepare`) and the
+# guest (QEMU's "max" CPU, a different name) asks numba for that generic code.
+NUMBA_GENERIC = {"NUMBA_CPU_NAME": "generic"}
+GUEST_ENV = {"PYTHONDONTWRITEBYTECODE": "1", "VTRACK_IN_GUEST": "1", **NUMBA_GENERIC}
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,14 @@ def machine() -> Machine:
     return Machine(vng, kernel[0], kernel[1], kvm=os.environ.get("VTRACK_VM_KVM") == "1")
 
 
+def prepare() -> None:
+    """On the host, before a boot: the simulator's numba core compiled into its cache for a generic CPU
+    (seconds when cached already)."""
+    warm = "from sim.simulator import SimConfig, Simulator; Simulator(SimConfig())"
+    subprocess.run([sys.executable, "-c", warm], cwd=REPO, env={**os.environ, **NUMBA_GENERIC},
+                   check=True, capture_output=True)
+
+
 def _prologue(share: Path) -> str:
     """Shell run first in the guest: the checkout as working directory, its .venv first on PATH, the
     CAN modules loaded, vcan0 up."""
@@ -130,6 +142,7 @@ def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT
     share: a host directory the guest may write (VTRACK_VM_SHARE in the script); a temporary one if
     None. A guest that does not finish within `timeout` is killed (returncode -9)."""
     host = host or machine()
+    prepare()
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
         share = share or Path(scratch)
         share.mkdir(parents=True, exist_ok=True)
@@ -169,6 +182,7 @@ def shell() -> int:
     """An interactive root shell in the guest (vng's console); `. SHARE/setup.sh` sets it up as the
     tests' guests are (checkout, .venv on PATH, CAN modules, vcan0 up)."""
     host = machine()
+    prepare()
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
         setup = Path(scratch) / "setup.sh"
         vcan0 = "ip link add dev vcan0 type vcan && ip link set vcan0 up\n"

@@ -1,0 +1,149 @@
+"""A USB-CAN adapter's faults, for real, in the guest: the service's interface goes down and up, is
+unplugged and plugged in again (deleted, re-created with a new ifindex), and its transmit queue fills.
+
+The crawler stand-in has a bus of its own, `crawler0`, joined to the service's `vcan0` by the kernel's
+CAN gateway (can-gw, can-utils' cangw) as the adapter joins the computer to the crawler's wires: a
+fault of vcan0 leaves the crawler running, and its firmware brakes when the commands stop (200 ms).
+Each fault, while the crawler drives a trajectory, must leave the service alive, FAULT with the cause in
+its status, one ERROR in its log and no traceback, the bus reopened by itself once the interface is
+back, no resumed trajectory, and a new one after a reset that finishes."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from bridge.testbench import Bench
+from tests.guest.conftest import (
+    CRAWLER_PRIORITY,
+    GUEST_RATE_HZ,
+    STARTUP_S,
+    guest_bridge_toml,
+    ifindex,
+    ip,
+    socketcan_env,
+)
+from vtrack.paths import line
+from vtrack.payload import trajectory_to_payload
+
+FAULT_HELD_S = 3.0  # how long each fault lasts
+
+
+def _gateway() -> None:
+    """Route every frame both ways between vcan0 and crawler0 (-e: echo on the vcan destination)."""
+    for src, dst in (("vcan0", "crawler0"), ("crawler0", "vcan0")):
+        subprocess.run(["cangw", "-A", "-s", src, "-d", dst, "-e"], check=True, capture_output=True)
+
+
+def _vcan(name: str) -> None:
+    subprocess.run(["ip", "link", "delete", name], capture_output=True, check=False)
+    ip("link", "add", "dev", name, "type", "vcan")
+    ip("link", "set", name, "up")
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
+    workdir = tmp_path_factory.mktemp("faults")
+    subprocess.run(["modprobe", "can-gw"], check=True)
+    _vcan("vcan0")
+    _vcan("crawler0")
+    _gateway()
+    config = workdir / "bridge.toml"
+    config.write_text(guest_bridge_toml())
+    with Bench(workdir, bridge_args=["--config", str(config), "--rate", str(GUEST_RATE_HZ)],
+               bridge_env=socketcan_env("vcan0"), startup_s=STARTUP_S) as bench:
+        bench.env.update(socketcan_env("crawler0"))
+        bench.start_sim()
+        bench.realtime_sim(CRAWLER_PRIORITY)
+        bench.start_bridge()
+        bench.wait_ready(STARTUP_S)
+        yield bench
+    for name in ("vcan0", "crawler0"):
+        subprocess.run(["ip", "link", "delete", name], capture_output=True, check=False)
+
+
+def _speed_since(bench: Bench, wall: float, timeout: float = 60.0) -> tuple[float, float]:
+    """The crawler's true speed at `wall` and the highest since `wall` + 1 s (truth rows past it)."""
+    end = time.monotonic() + timeout
+    while True:
+        truth = bench.truth()
+        if truth.get("wall", np.zeros(0)).size and truth["wall"][-1] > wall + 1.5:
+            break
+        assert time.monotonic() < end, "no truth rows after the fault"
+        time.sleep(0.2)
+    speed = np.hypot(truth["vx"], truth["vy"])
+    at = float(speed[int(np.searchsorted(truth["wall"], wall))])
+    return at, float(speed[truth["wall"] > wall + 1.0].max())
+
+
+def _errors_logged(bench: Bench) -> int:
+    return (bench.workdir / "bridge.log").read_text().count("CAN bus error (braking, reopening)")
+
+
+def _episode(bench: Bench, fault: Callable[[], None], recover: Callable[[], None],
+             causes: tuple[str, ...]) -> dict:
+    """Drive, fault, hold, recover; the checks every fault shares. Returns the FAULT status."""
+    errors_before = _errors_logged(bench)
+    before = time.time()
+    assert bench.upload(trajectory_to_payload(line(6.0, 0.3)))["accepted"]
+    bench.wait_telemetry(lambda s: s["state"] == "TRACKING" and s["v_ox"] > 0.2, 120.0, after=before)
+    faulted_at = time.time()
+    fault()
+    status = bench.wait_status(lambda s: s["state"] == "FAULT", 60.0, after=faulted_at)
+    print(f"\nFAULT: {status['reason']}")
+    assert any(cause in status["reason"] for cause in causes), status["reason"]
+    moving, after = _speed_since(bench, faulted_at)
+    assert moving > 0.2 and after < 0.02, f"the crawler stops (firmware timeout): {moving:.3f} -> {after:.3f}"
+    held = time.time() + FAULT_HELD_S
+    while time.time() < held:
+        assert bench.bridge is not None and bench.bridge.poll() is None, "the service stays alive"
+        time.sleep(0.5)
+    recovered_at = time.time()
+    recover()
+    back = bench.wait_telemetry(lambda s: s["can"]["healthy"], 120.0, after=recovered_at)
+    assert back["state"] == "FAULT", "no trajectory resumes by itself"
+    assert _speed_since(bench, recovered_at)[1] < 0.02, "the crawler stays stopped"
+    log = (bench.workdir / "bridge.log").read_text()
+    assert _errors_logged(bench) == errors_before + 1, "one ERROR for the episode"
+    assert "Traceback" not in log
+    print(f"CAN side after the episode: {back['can']}; loop {back['loop']}")
+    # A reset, then a new trajectory finishes.
+    reset_at = time.time()
+    assert bench.command("reset")["accepted"]
+    bench.wait_telemetry(lambda s: s["state"] == "IDLE" and s["ready"], 120.0, after=reset_at)
+    uploaded = time.time()
+    assert bench.upload(trajectory_to_payload(line(0.6, 0.3)))["accepted"]
+    end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], 120.0, after=uploaded)
+    assert end["state"] == "FINISHED", end["reason"]
+    return status
+
+
+def test_interface_down_mid_run_and_up_again(bench: Bench) -> None:
+    _episode(bench, lambda: ip("link", "set", "vcan0", "down"), lambda: ip("link", "set", "vcan0", "up"),
+             ("CAN interface vcan0 is down",))
+
+
+def test_adapter_unplugged_and_plugged_in_again_with_a_new_ifindex(bench: Bench) -> None:
+    old = ifindex("vcan0")
+
+    def plug_in() -> None:
+        _vcan("vcan0")
+        _gateway()  # the adapter on the crawler's wires again
+
+    _episode(bench, lambda: ip("link", "delete", "vcan0"), plug_in,
+             ("CAN interface vcan0 is gone", "CAN interface vcan0 is down"))
+    assert ifindex("vcan0") != old
+
+
+def test_transmit_queue_full(bench: Bench) -> None:
+    """ENOBUFS from a real mechanism: a queueing discipline on vcan0 that holds no frame (pfifo limit 0,
+    no bypass), as a controller's queue that nobody acknowledges stays full; removed again after."""
+    def tc(*args: str) -> None:
+        subprocess.run(["tc", "qdisc", *args], check=True, capture_output=True, text=True)
+
+    _episode(bench, lambda: tc("add", "dev", "vcan0", "root", "pfifo", "limit", "0"),
+             lambda: tc("del", "dev", "vcan0", "root"), ("CAN transmit queue of vcan0 is full",))
