@@ -1,6 +1,7 @@
-"""The tests of tests/guest/, run inside a Linux guest with SocketCAN (tools/vm.py): one boot per guest
-test file, pytest inside it, each guest test reported here as a test of its own (skipped with the
-reason where qemu-system-x86_64, vng or a kernel with the CAN modules is missing)."""
+"""The tests of tests/guest/, run inside a Linux guest with SocketCAN (tools/vm.py): one boot for all of
+them (a boot costs a minute or more under TCG), pytest inside it, each guest test reported here as a
+test of its own (skipped with the reason where qemu-system-x86_64, vng or a kernel with the CAN
+modules is missing)."""
 
 from __future__ import annotations
 
@@ -35,11 +36,11 @@ class GuestRun:
     """One guest's pytest run: its outcome per test (JUnit XML) and its output."""
 
     result: Any  # tools/vm.py's GuestResult
-    outcomes: dict[str, tuple[str, str]]  # test name: (passed|failed|skipped, message)
+    outcomes: dict[tuple[str, str], tuple[str, str]]  # (file, test): (passed|failed|skipped, message)
 
 
-def _outcomes(junit: Path) -> dict[str, tuple[str, str]]:
-    outcomes: dict[str, tuple[str, str]] = {}
+def _outcomes(junit: Path) -> dict[tuple[str, str], tuple[str, str]]:
+    outcomes: dict[tuple[str, str], tuple[str, str]] = {}
     if not junit.exists():
         return outcomes
     for case in ET.parse(junit).getroot().iter("testcase"):
@@ -51,32 +52,30 @@ def _outcomes(junit: Path) -> dict[str, tuple[str, str]]:
         out = case.find("system-out")
         if out is not None and out.text:
             text += "\n--- guest stdout ---\n" + out.text
-        outcomes[case.get("name", "").split("[")[0]] = (kind, text)
+        file = case.get("classname", "").rsplit(".", 1)[-1] + ".py"
+        outcomes[(file, case.get("name", "").split("[")[0])] = (kind, text)
     return outcomes
 
 
 @pytest.fixture(scope="module")
-def guest_runs() -> dict[str, GuestRun]:
-    """Guest runs by file name, each booted on first use."""
-    return {}
-
-
-@pytest.mark.parametrize(("file", "name"), CASES, ids=[f"{f.removesuffix('.py')}::{n}" for f, n in CASES])
-def test_guest(file: str, name: str, guest_runs: dict[str, GuestRun],
-               tmp_path_factory: pytest.TempPathFactory) -> None:
+def guest_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
+    """All of tests/guest/ in one boot (skipped with the reason where no guest can boot)."""
     reason = vm.missing()
     if reason:
         pytest.skip(reason)
-    if file not in guest_runs:
-        share = tmp_path_factory.mktemp(f"vm-{Path(file).stem}")
-        result = vm.pytest_in_guest([f"tests/guest/{file}"], share)
-        print(f"\nguest {file}: exit {result.returncode}, {result.wall_s:.0f} s with the boot")
-        guest_runs[file] = GuestRun(result, _outcomes(share / "junit.xml"))
-    run = guest_runs[file]
-    if name not in run.outcomes:
-        pytest.fail(f"{file}::{name} did not run in the guest (exit {run.result.returncode}):\n"
-                    f"{run.result.output[-6000:]}")
-    kind, text = run.outcomes[name]
+    share = tmp_path_factory.mktemp("vm")
+    result = vm.pytest_in_guest(["tests/guest"], share)
+    print(f"\nguest: exit {result.returncode}, {result.wall_s:.0f} s with the boot")
+    return GuestRun(result, _outcomes(share / "junit.xml"))
+
+
+@pytest.mark.timeout(3 * vm.GUEST_TEST_TIMEOUT_S + vm.BOOT_TIMEOUT_S)  # the first one boots the guest
+@pytest.mark.parametrize(("file", "name"), CASES, ids=[f"{f.removesuffix('.py')}::{n}" for f, n in CASES])
+def test_guest(file: str, name: str, guest_run: GuestRun) -> None:
+    if (file, name) not in guest_run.outcomes:
+        pytest.fail(f"{file}::{name} did not run in the guest (exit {guest_run.result.returncode}):\n"
+                    f"{guest_run.result.output[-6000:]}")
+    kind, text = guest_run.outcomes[(file, name)]
     if kind == "skipped":
         pytest.skip(f"in the guest: {text.strip().splitlines()[0] if text.strip() else 'skipped'}")
     print(text)

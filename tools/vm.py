@@ -36,7 +36,8 @@ REPO = Path(__file__).resolve().parent.parent
 CAN_MODULES = ("vcan", "slcan", "can-raw")
 MEMORY = "2G"
 CPUS = 2
-BOOT_TIMEOUT_S = 600.0  # a boot alone takes up to ~80 s on a loaded 2-core machine
+BOOT_TIMEOUT_S = 600.0  # a boot alone takes up to ~3 min on a loaded 2-core machine
+GUEST_TEST_TIMEOUT_S = 1500  # pytest-timeout inside the guest (a module's bench starts in minutes)
 RESULT = "exit-code"  # file in the share holding the script's exit code
 APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils"
 # Inside the guest: the service and the tests find the checkout and its .venv like on the host. The
@@ -170,10 +171,12 @@ def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT
                            f"{console_text}", wall)
 
 
-def pytest_in_guest(args: list[str], share: Path, *, timeout: float = BOOT_TIMEOUT_S) -> GuestResult:
+def pytest_in_guest(args: list[str], share: Path, *,
+                    timeout: float = 3 * GUEST_TEST_TIMEOUT_S) -> GuestResult:
     """One boot: the project's pytest with `args` (paths, options) inside the guest, its JUnit XML at
     share/junit.xml."""
-    args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "--basetemp", "/tmp/guest-pytest",
+    args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "-o", f"timeout={GUEST_TEST_TIMEOUT_S}",
+            "--basetemp", "/tmp/guest-pytest",
             "--junitxml", str(share / "junit.xml")]
     return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout)
 

@@ -147,3 +147,11 @@ def test_transmit_queue_full(bench: Bench) -> None:
 
     _episode(bench, lambda: tc("add", "dev", "vcan0", "root", "pfifo", "limit", "0"),
              lambda: tc("del", "dev", "vcan0", "root"), ("CAN transmit queue of vcan0 is full",))
+
+
+def test_a_bus_off_error_frame(bench: Bench) -> None:
+    """vcan has no controller to go bus-off, but the kernel delivers an error frame sent to it (cansend,
+    CAN_ERR_FLAG | CAN_ERR_BUSOFF) to every socket that asks for error frames, as python-can's does: the
+    service treats it as a real adapter's bus-off (FAULT, reopen) and the bus works again at once."""
+    _episode(bench, lambda: subprocess.run(["cansend", "vcan0", "20000040#0000000000000000"], check=True),
+             lambda: None, ("bus-off error frame",))
