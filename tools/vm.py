@@ -41,10 +41,11 @@ GUEST_TEST_TIMEOUT_S = 1500  # pytest-timeout inside the guest (a module's bench
 RESULT = "exit-code"  # file in the share holding the script's exit code
 APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils"
 # Inside the guest: the service and the tests find the checkout and its .venv like on the host. The
-# checkout is read-only there, so numba cannot cache what it compiles; under TCG compiling the
-# simulator's core takes minutes. It is compiled on the host for a generic CPU (`prepare`) and the
-# guest (QEMU's "max" CPU, a different name) asks numba for that generic code.
-NUMBA_GENERIC = {"NUMBA_CPU_NAME": "generic"}
+# checkout is read-only there, and numba refuses to cache where it cannot write; under TCG compiling
+# the simulator's core takes minutes. It is compiled on the host for a generic CPU (`prepare`) into a
+# cache under /var/tmp (a writable overlay in the guest, left alone at boot), and the guest (QEMU's
+# "max" CPU, another name) asks numba for that generic code there.
+NUMBA_GENERIC = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": "/var/tmp/vtrack-vm-numba"}
 GUEST_ENV = {"PYTHONDONTWRITEBYTECODE": "1", "VTRACK_IN_GUEST": "1", **NUMBA_GENERIC}
 
 

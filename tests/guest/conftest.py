@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from bridge.testbench import TOLERANT_SENSORS_TOML
+from bridge.testbench import SIM_PRIORITY, TOLERANT_SENSORS_TOML
 
 if os.environ.get("VTRACK_IN_GUEST") != "1":
     pytest.skip("guest tests run inside the VM (tests/test_vm.py boots it)", allow_module_level=True)
@@ -18,7 +18,9 @@ GUEST_RATE_HZ = 100.0
 # How long the processes may take to come up: their first imports over 9p under TCG take a minute
 # or more on a loaded host.
 STARTUP_S = 400.0
-CRAWLER_PRIORITY = 80  # the crawler stand-in above the service's loop (50) and threads (40)
+# The crawler stand-in above the service's loop (50) and threads (40), as its own microcontroller would
+# be: set as soon as it starts (its later threads inherit it) rather than at Bench.wait_ready.
+CRAWLER_PRIORITY = SIM_PRIORITY
 
 
 def guest_bridge_toml() -> str:
