@@ -137,7 +137,7 @@ def _prologue(share: Path) -> str:
             f"modprobe -a {' '.join(CAN_MODULES)}\n")
 
 
-def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT_S,
+def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TEST_TIMEOUT_S,
         host: Machine | None = None) -> GuestResult:
     """Boot a guest, run `script` (sh) in it from the checkout, power off; its exit code and output.
 
