@@ -179,9 +179,9 @@ def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TE
 def pytest_in_guest(args: list[str], share: Path, *,
                     timeout: float = 3 * GUEST_TEST_TIMEOUT_S) -> GuestResult:
     """One boot: the project's pytest with `args` (paths, options) inside the guest, its JUnit XML at
-    share/junit.xml."""
+    share/junit.xml and its tests' directories (the benches' logs) under share/pytest."""
     args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "-o", f"timeout={GUEST_TEST_TIMEOUT_S}",
-            "--basetemp", "/tmp/guest-pytest",
+            "--basetemp", str(share / "pytest"),  # the benches' logs come back with the results
             "--junitxml", str(share / "junit.xml")]
     return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout)
 
