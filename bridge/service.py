@@ -70,6 +70,7 @@ class Service:
         self.realtime = RealtimeState()
         self._overruns_unreported = 0
         self._next_overrun_report = 0.0
+        self._bus_episodes_seen = 0  # CanIO.errors the loop has been told of
 
     def request_stop(self) -> None:
         """Ask the loop to brake and exit (safe from a signal handler)."""
@@ -199,7 +200,10 @@ class Service:
         loop = self.loop
         if serve:
             self._serve_requests(now)
-        loop.note_bus(self.can.healthy, self.can.last_error)
+        # An episode the supervisor reopened from between two cycles (a bus-off frame) still reaches the loop.
+        episodes = self.can.errors
+        missed, self._bus_episodes_seen = episodes != self._bus_episodes_seen, episodes
+        loop.note_bus(self.can.healthy and not missed, self.can.last_error)
         loop.read(self.can.drain())
         loop.update(now)
         frames = loop.write(self.clock())

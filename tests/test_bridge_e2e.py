@@ -246,3 +246,26 @@ def test_ground_station_commands_started_on_the_vehicle_computer_do_not_fault_it
     assert all(proc.returncode == 0 for proc in commands), outputs
     assert all("crawler1: STOPPED" in out for out in outputs), outputs
     assert after["state"] == "STOPPED", after["reason"]
+
+
+def test_a_bus_off_error_frame_faults_once_reopens_and_a_reset_makes_it_ready(tmp_path: Path) -> None:
+    """A bus-off error frame (as a real adapter's kernel driver sends) on the service's udp_multicast bus:
+    the supervisor reopens within a cycle or two, yet the loop FAULTs on it (it never misses an episode),
+    one ERROR, no traceback; a reset then makes the vehicle ready again."""
+    import can
+
+    with Bench(tmp_path, bridge_args=tolerant_config(tmp_path)) as bench:
+        bench.start()
+        bench.wait_ready()
+        sent = time.time()
+        with can.Bus(interface="udp_multicast", channel=GROUP, port=bench.can_port, hop_limit=0) as bus:
+            bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8)))
+        fault = bench.wait_status(lambda s: s["state"] == "FAULT", 10.0, after=sent)
+        back = bench.wait_telemetry(lambda s: s["can"]["healthy"] and s["can"]["reopens"] >= 1, 10.0)
+        assert back["state"] == "FAULT" and back["can"]["errors"] == 1
+        reset = time.time()
+        assert bench.command("reset")["accepted"]
+        bench.wait_telemetry(lambda s: s["state"] == "IDLE" and s["ready"], 20.0, after=reset)
+        log = (tmp_path / "bridge.log").read_text()
+    assert fault["reason"] == "CAN bus error: bus-off error frame"
+    assert log.count("CAN bus error (braking, reopening)") == 1 and "Traceback" not in log
