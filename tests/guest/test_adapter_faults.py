@@ -19,7 +19,6 @@ import pytest
 
 from bridge.testbench import Bench
 from tests.guest.conftest import (
-    CRAWLER_PRIORITY,
     GUEST_RATE_HZ,
     STARTUP_S,
     guest_bridge_toml,
@@ -58,7 +57,6 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
                bridge_env=socketcan_env("vcan0"), startup_s=STARTUP_S) as bench:
         bench.env.update(socketcan_env("crawler0"))
         bench.start_sim()
-        bench.realtime_sim(CRAWLER_PRIORITY)
         bench.start_bridge()
         bench.wait_ready(STARTUP_S)
         yield bench

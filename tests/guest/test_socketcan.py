@@ -28,7 +28,6 @@ from firmware_protocol.buscheck import BusCheck
 from firmware_protocol.codec import MESSAGE_IDS, RATES_HZ, encode_frame
 from firmware_protocol.messages import MotorCommand, TrackSpeeds
 from tests.guest.conftest import (
-    CRAWLER_PRIORITY,
     GUEST_RATE_HZ,
     STARTUP_S,
     guest_bridge_toml,
@@ -90,7 +89,6 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
                                          "--can-log", str(log_path)], startup_s=STARTUP_S) as bench:
             bench.env.update(socketcan_env("vcan0"))
             bench.start_sim()
-            bench.realtime_sim(CRAWLER_PRIORITY)  # its threads, started later, inherit it
             bench.start_bridge()
             bench.wait_ready(STARTUP_S)
             doctor = _doctor(bench.env, workdir / "doctor.json")
