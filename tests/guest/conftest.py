@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from bridge.testbench import TOLERANT_SENSORS_TOML
+from harness.testbench import TOLERANT_SENSORS_TOML
 
 if os.environ.get("VTRACK_IN_GUEST") != "1":
     pytest.skip("guest tests run inside the VM (tests/test_vm.py boots it)", allow_module_level=True)
@@ -17,7 +17,7 @@ if os.environ.get("VTRACK_IN_GUEST") != "1":
 GUEST_RATE_HZ = 100.0
 # How long the processes may take to come up: alone in the guest the service took 4 min 21 s from its
 # start to zenoh (host load 13); beside the simulator's start, more than 400 s. Bench.wait_ready then
-# raises the crawler stand-in to SCHED_FIFO 70 (bridge.testbench.SIM_PRIORITY), above the service's
+# raises the crawler stand-in to SCHED_FIFO 70 (harness.testbench.SIM_PRIORITY), above the service's
 # loop (50) and threads (40), as its own microcontroller would be; not before, as at real-time
 # priority its minutes of imports starved the service's.
 STARTUP_S = 900.0

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from bridge.testbench import Bench
+from harness.testbench import Bench
 from tests.guest.conftest import (
     GUEST_RATE_HZ,
     STARTUP_S,

@@ -23,10 +23,10 @@ import can
 import numpy as np
 import pytest
 
-from bridge.testbench import ROOT, Bench, realtime_process, truth_errors
 from firmware_protocol.buscheck import BusCheck
 from firmware_protocol.codec import MESSAGE_IDS, RATES_HZ, encode_frame
 from firmware_protocol.messages import MotorCommand, TrackSpeeds
+from harness.testbench import ROOT, Bench, realtime_process, truth_errors
 from tests.guest.conftest import (
     GUEST_RATE_HZ,
     STARTUP_S,
@@ -58,7 +58,7 @@ class Run:
 
 def _doctor(env: dict[str, str], json_path: Path,
             duration_s: float = 5.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "vtrack.cli.main", "doctor", "--duration", str(duration_s),
+    return subprocess.run([sys.executable, "-m", "station.main", "doctor", "--duration", str(duration_s),
                            "--json", str(json_path)], env=env, cwd=ROOT, capture_output=True, text=True,
                           timeout=STARTUP_S)
 
