@@ -75,7 +75,7 @@ def test_the_two_process_block_runs_as_pasted(tmp_path: Path) -> None:
     ended = re.search(rf"^(FINISHED|FAULT): trajectory {trajectory} (.*)$", out, re.MULTILINE)
     assert ended, report
     if ended.group(1) == "FAULT":  # a loaded machine stalls vtrack-sim past the default 50 ms timeouts;
-        assert "stale beyond their timeout" in ended.group(2), report  # then the service must brake
+        assert "silent beyond their timeout" in ended.group(2), report  # then the service must brake
     # Both processes were stopped by the block's kill, and the service braked first.
     assert "vtrack-sim: INFO stopped at" in err and "stopping: braking the crawler" in err, report
     # The review read the recording of this run, not the older file in runs/.
