@@ -140,7 +140,7 @@ def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:
 
 def test_the_predictor_gives_the_coming_turns_parameters_before_the_turn() -> None:
     """Driving straight, then a corner: with the plan the parameters of the corner are there at its start."""
-    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5))
+    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5), plan_model=True)
     predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE))
     rng = np.random.default_rng(5)
     corner = true_robot(3.0)

@@ -36,8 +36,8 @@ REFERENCES = ["naive", "ekf-icr", "oracle"]
 FIXED_NOISE_NO_MEMORY = (("noise_scale_max", 1.0), ("restart_std", math.inf), ("level_per_direction", False))
 """The level filter of 15 Dec: its configured noise, restarted at the first sample after each pause."""
 Changes = tuple[tuple[str, object], ...]
-NO_PLAN: Changes = (("plan_model", False),)
-"""The predictor before issue 22, which the rows up to "the default of 16 Dec" measure: no plan model."""
+PLAN: Changes = (("plan_model", True),)
+"""The plan model of issue 22 (off by default), which the rows after the default measure."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
     (
         "paper structure as before (raw samples into the AR models, horizon 3)",
@@ -54,7 +54,7 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
     ),
     ("+ learnt noise", (("restart_std", math.inf), ("level_per_direction", False))),
     ("+ the level kept through pauses (restart_std 0.03 rad)", (("level_per_direction", False),)),
-    ("+ one level per turning direction (the default of 16 Dec)", ()),
+    ("+ one level per turning direction (the default)", ()),
     ("default without the gate", (("gate_sigma", 0.0),)),
     ("default, horizon 5: one period + the drives' ~40 ms response", (("horizon_steps", 5),)),
     ("default + calibrated prior (the [fixed] robot of the crawler's config)", (("calibrated_prior", True),)),
@@ -68,17 +68,19 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
     ("default, forgetting 0.995 instead of 0.99", (("forgetting", 0.995),)),
 ]
 VARIANTS: list[tuple[str, Changes]] = [
-    *((label, (*NO_PLAN, *changes)) for label, changes in BEFORE_PLAN),
-    ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)", (("plan_residual", False),)),
-    ("+ the sphere-AR models on the plan model's residual, T' included (plan_tread true)",
-     (("plan_tread", True),)),
-    ("default, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
-     (("eq6_covariance", False),)),
-    ("default, plan_lead_s 0.05 (the parameters for 5 cycles ahead)", (("plan_lead_s", 0.05),)),
-    ("default, plan_delay_s 0 (learn at the plan's curvature of this cycle)", (("plan_delay_s", 0.0),)),
-    ("default, plan_forgetting 0.995", (("plan_forgetting", 0.995),)),
-    ("default, plan_forgetting 0.9995", (("plan_forgetting", 0.9995),)),
-    ("+ T' from its AR model alone, the plan model for the centre only (the default of issue 22)", ()),
+    *BEFORE_PLAN,
+    ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)",
+     (*PLAN, ("plan_residual", False))),
+    ("+ the plan model, the sphere-AR models on its residual, T' included (plan_tread true)",
+     (*PLAN, ("plan_tread", True))),
+    ("plan model, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
+     (*PLAN, ("eq6_covariance", False))),
+    ("plan model, plan_lead_s 0.05 (the parameters for 5 cycles ahead)", (*PLAN, ("plan_lead_s", 0.05))),
+    ("plan model, plan_delay_s 0 (learn at the plan's curvature of this cycle)",
+     (*PLAN, ("plan_delay_s", 0.0))),
+    ("plan model, plan_forgetting 0.995", (*PLAN, ("plan_forgetting", 0.995))),
+    ("plan model, plan_forgetting 0.9995", (*PLAN, ("plan_forgetting", 0.9995))),
+    ("+ the plan model for the centre only, T' from its AR model (plan_model true)", PLAN),
 ]
 
 

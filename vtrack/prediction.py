@@ -82,8 +82,9 @@ class PredictorConfig:
     level_slope_std: float = 0.0
     calibrated_prior: bool = False  # start from the configured [fixed] robot instead of the gauge robot
     # The plan model (vtrack.plan_model, issue 22): the parameters as a function of the curvature the
-    # desired trajectory asks for, learnt online; the sphere-AR models follow what it leaves (module doc).
-    plan_model: bool = True
+    # desired trajectory asks for, learnt online; the sphere-AR models follow what it leaves. Off by
+    # default: on the robust suite it tracked worse (docs/benchmark.md, issue 22).
+    plan_model: bool = False
     plan_forgetting: float = 0.998  # effective window 500 turning samples = 5 s at 100 Hz
     plan_prior_std: float = 0.05  # m, the seed's std at each knot (gauge robot, or the radius table)
     plan_lead_s: float = 0.0  # the controller's parameters are for the plan this far ahead (s)
