@@ -156,14 +156,14 @@ SCENARIOS: dict[str, Scenario] = {
                  _square, ground="packed_dirt"),
         Scenario("slope", "a 3 m straight run at 0.3 m/s across a 10 deg lateral slope of grass",
                  _slope_line, ground="grass", slope_deg=10.0),
+        Scenario("demo", "a 2 m figure-eight at 0.3 m/s from concrete onto sand, CoG 0.03 m forward",
+                 _figure_eight, make_ground_map=lambda: GroundMap.load("concrete_to_sand"), cog_offset=0.03),
         Scenario("slalom", "tight and gentle 90 deg bends in alternation at 0.3 m/s on concrete", _slalom),
         Scenario("weave", "curvature swinging +-3 1/m at 1.5 Hz (0.4 m wavelength) at 0.3 m/s on concrete",
                  _weave),
         Scenario("lobes", "a figure-eight of a 0.3 m and a 0.7 m lobe at 0.3 m/s on concrete", _lobes),
         Scenario("lawn-mower", "three 1.5 m passes joined by tight U-turns at 0.4 m/s on concrete",
                  _lawn_mower),
-        Scenario("demo", "a 2 m figure-eight at 0.3 m/s from concrete onto sand, CoG 0.03 m forward",
-                 _figure_eight, make_ground_map=lambda: GroundMap.load("concrete_to_sand"), cog_offset=0.03),
     )
 }
 SCENARIO_NAMES: tuple[str, ...] = tuple(SCENARIOS)

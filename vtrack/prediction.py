@@ -24,6 +24,11 @@ the simulator (square scenario, packed dirt, 0.2 m corners at 0.4 m/s) feeding t
 5.5 cm RMS (22 cm max) against 1.7 cm for the oracle with the first corners (0.1 m clothoids), and
 0.98 cm (3.4 cm max) against 0.63 cm holding them (oracle 0.60 cm) with the current yaw-acceleration
 limited ones (seeds 0-4); holding them tracks the oracle.
+
+The plan model (plan_model, issue 22; off by default, docs/benchmark.md): a model of the parameters as a
+function of the desired trajectory's curvature (vtrack.plan_model), learnt online from Eq. 6's linear
+form; the sphere-AR series are then the residuals about it, and the output is the model at the plan's
+coming curvature plus the predicted residual (an ARX form), recomputed every cycle.
 """
 
 from __future__ import annotations
