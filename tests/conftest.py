@@ -7,7 +7,8 @@ import os
 import pytest
 
 # tests/guest/ runs inside the VM (tools/vm.py; tests/test_vm.py boots it and reports its results).
-collect_ignore = [] if os.environ.get("VTRACK_IN_GUEST") == "1" else ["guest"]
+# tests/guest_vehicle/ likewise, in the vehicle guest (systemd as PID 1).
+collect_ignore = [] if os.environ.get("VTRACK_IN_GUEST") == "1" else ["guest", "guest_vehicle"]
 
 
 @pytest.fixture(scope="module", params=["c", "python"])

@@ -19,6 +19,8 @@ pytestmark = pytest.mark.slow
 
 vm = load_tool("vm")
 GUEST = Path(__file__).resolve().parent / "guest"
+# The vehicle guest's tests (systemd as PID 1, the checkout installed at /opt/vtrack): another boot.
+VEHICLE = Path(__file__).resolve().parent / "guest_vehicle"
 
 
 def guest_tests(path: Path) -> list[str]:
@@ -28,7 +30,12 @@ def guest_tests(path: Path) -> list[str]:
             and node.name.startswith("test_")]
 
 
-CASES = [(path.name, name) for path in sorted(GUEST.glob("test_*.py")) for name in guest_tests(path)]
+def cases(directory: Path) -> list[tuple[str, str]]:
+    return [(path.name, name) for path in sorted(directory.glob("test_*.py")) for name in guest_tests(path)]
+
+
+CASES = cases(GUEST)
+VEHICLE_CASES = cases(VEHICLE)
 
 
 @dataclass
@@ -69,9 +76,35 @@ def guest_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
     return GuestRun(result, _outcomes(share / "junit.xml"))
 
 
+@pytest.fixture(scope="module")
+def vehicle_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
+    """All of tests/guest_vehicle/ in one boot of the vehicle guest (its image built first when the
+    cache has none for these inputs; skipped with the reason where it cannot boot)."""
+    reason = vm.vehicle_missing()
+    if reason:
+        pytest.skip(reason)
+    share = tmp_path_factory.mktemp("vehicle")
+    result = vm.pytest_in_guest(["tests/guest_vehicle"], share, vehicle=True)
+    print(f"\nvehicle guest: exit {result.returncode}, {result.wall_s:.0f} s with the boot")
+    return GuestRun(result, _outcomes(share / "junit.xml"))
+
+
 @pytest.mark.timeout(3 * vm.GUEST_TEST_TIMEOUT_S + vm.BOOT_TIMEOUT_S)  # the first one boots the guest
 @pytest.mark.parametrize(("file", "name"), CASES, ids=[f"{f.removesuffix('.py')}::{n}" for f, n in CASES])
 def test_guest(file: str, name: str, guest_run: GuestRun) -> None:
+    judge(guest_run, file, name)
+
+
+# The first one builds the vehicle image (minutes, once per inputs) and boots the guest.
+@pytest.mark.timeout(3 * vm.GUEST_TEST_TIMEOUT_S + vm.BOOT_TIMEOUT_S + vm.VEHICLE_BUILD_TIMEOUT_S)
+@pytest.mark.parametrize(("file", "name"), VEHICLE_CASES,
+                         ids=[f"{f.removesuffix('.py')}::{n}" for f, n in VEHICLE_CASES])
+def test_vehicle(file: str, name: str, vehicle_run: GuestRun) -> None:
+    judge(vehicle_run, file, name)
+
+
+def judge(guest_run: GuestRun, file: str, name: str) -> None:
+    """A guest test's outcome as this test's."""
     if (file, name) not in guest_run.outcomes:
         pytest.fail(f"{file}::{name} did not run in the guest (exit {guest_run.result.returncode}):\n"
                     f"{guest_run.result.output[-6000:]}")

@@ -21,12 +21,14 @@ them) and virtme-ng (the dev extra); `missing()` says what is not there.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shlex
 import shutil
 import signal
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from dataclasses import dataclass
@@ -58,13 +60,109 @@ class Machine:
     release: str
     kvm: bool
 
-    def command(self, script: Path, share: Path, *, interactive: bool = False) -> list[str]:
-        """vng's command line: this kernel, no network but loopback, `share` writable, `script` run."""
+    def command(self, script: Path, share: Path, *, interactive: bool = False,
+                root_disk: Path | None = None) -> list[str]:
+        """vng's command line: this kernel, no network but loopback, `share` writable, `script` run.
+
+        root_disk: boot that disk (the vehicle image's copy-on-write overlay) with systemd as PID 1
+        instead of the snapshot; its boot job (tools/vehicle-guest-run.sh) runs share/guest-script.sh."""
         argv = [str(self.vng), "--run", str(self.kernel), "--cpus", str(CPUS), "--memory", MEMORY,
                 "--force-9p", "--rwdir", str(share)]
         if not self.kvm:
             argv.append("--disable-kvm")
+        if root_disk is not None:
+            return [*argv, "--systemd", "--root-disk", str(root_disk), "--root-fstype", "ext4", "--rw",
+                    "--append", VEHICLE_BOOT]
         return [*argv, "--exec", f"sh {shlex.quote(str(script))}"] if not interactive else argv
+
+
+# The vehicle guest (docs/bridge.md "On a vehicle computer"): systemd as PID 1 on an image of its own,
+# Debian's packages and the checkout installed at /opt/vtrack with a .venv of Debian's python3 (the
+# host's snapshot boots every unit this machine has, for minutes, and its /.dockerenv makes systemd
+# believe it runs in a container, ignoring the kernel command line). Built once per inputs into the
+# cache (~5 min: mmdebstrap and the lock's wheels), booted through a copy-on-write overlay per run.
+VEHICLE_SCRIPT = REPO / "tools" / "vehicle-image.sh"
+VEHICLE_INPUTS = ("tools/vehicle-image.sh", "tools/vehicle-guest-run.sh", "requirements.lock",
+                  "pyproject.toml", "Makefile")
+VEHICLE_TOOLS = {"mmdebstrap": "mmdebstrap", "mke2fs": "e2fsprogs", "qemu-img": "qemu-utils"}
+VEHICLE_CHECKOUT = Path("/opt/vtrack")
+VEHICLE_IMAGE_SIZE = "4G"
+VEHICLE_BUILD_TIMEOUT_S = 1200  # ~5 min here; Debian's mirror and PyPI may be slower
+VEHICLE_BOOT = ("panic=-1 systemd.run=/usr/local/sbin/vtrack-guest-run "
+                "systemd.run_success_action=poweroff-force systemd.run_failure_action=poweroff-force")
+
+
+def cache_dir() -> Path:
+    """Where expensive artefacts (the vehicle image) are kept between runs: $VTRACK_VM_CACHE, or
+    $XDG_CACHE_HOME/vtrack-vm (~/.cache/vtrack-vm)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(os.environ.get("VTRACK_VM_CACHE") or Path(base) / "vtrack-vm")
+
+
+def vehicle_missing() -> str | None:
+    """Why the vehicle guest cannot boot here, in one line; None when it can."""
+    reason = missing()
+    if reason:
+        return reason
+    for tool, package in VEHICLE_TOOLS.items():
+        if shutil.which(tool) is None:
+            return f"{tool} not installed (Debian: apt-get install {package}), needed for the vehicle image"
+    if os.geteuid() != 0:
+        return "the vehicle image is built as root (mmdebstrap, chroot)"
+    return None
+
+
+def vehicle_image() -> Path:
+    """The vehicle image (ext4) for the current inputs, built into the cache when it is not there."""
+    digest = hashlib.sha256(f"{sys.version_info[:2]}".encode())
+    for name in VEHICLE_INPUTS:
+        digest.update((REPO / name).read_bytes())
+    cache = cache_dir()
+    image = cache / f"vehicle-{digest.hexdigest()[:16]}.ext4"
+    if image.exists():
+        return image
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="build-", dir=cache) as scratch:
+        root, disk = Path(scratch) / "root", Path(scratch) / "disk.ext4"
+        for argv in ([str(VEHICLE_SCRIPT), str(REPO), str(root)],
+                     ["mke2fs", "-q", "-t", "ext4", "-L", "vehicle", "-d", str(root), str(disk),
+                      VEHICLE_IMAGE_SIZE]):
+            done = subprocess.run(argv, capture_output=True, text=True, timeout=VEHICLE_BUILD_TIMEOUT_S)
+            if done.returncode != 0:
+                raise RuntimeError(f"vehicle image: {argv[0]} failed:\n{(done.stdout + done.stderr)[-4000:]}")
+        for old in cache.glob("vehicle-*.ext4"):
+            old.unlink()
+        os.replace(disk, image)
+    return image
+
+
+def _checkout_tar(out: Path) -> None:
+    """The checkout as it is now (tracked and new files, and the host-built firmware library) as a tar
+    for the vehicle guest to install at /opt/vtrack and at the host's path (for the numba cache)."""
+    listed = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+                            cwd=REPO, capture_output=True, check=True).stdout.decode().split("\0")
+    with tarfile.open(out, "w") as tar:
+        for name in [*filter(None, listed), "build/libcrawler_fw.so"]:
+            if (REPO / name).is_file():
+                tar.add(REPO / name, arcname=name)
+
+
+def _vehicle_prologue(share: Path) -> str:
+    """Shell run first in the vehicle guest: the checkout installed over the image's /opt/vtrack (its
+    .venv stays) and at the host's path (the crawler stand-in runs from there, where the host compiled
+    its numba core), the numba cache, loopback, the CAN modules."""
+    exports = " ".join(f"{k}={shlex.quote(v)}" for k, v in GUEST_ENV.items())
+    q = shlex.quote
+    numba = NUMBA_GENERIC["NUMBA_CACHE_DIR"]
+    return (f"export {exports} VTRACK_VM_SHARE={q(str(share))} VTRACK_HOST_CHECKOUT={q(str(REPO))} "
+            f"PATH={q(str(VEHICLE_CHECKOUT / '.venv' / 'bin'))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
+            f"mkdir -p {q(str(REPO))} {q(numba)}\n"
+            f"tar -C {q(str(VEHICLE_CHECKOUT))} -xf {q(str(share / 'checkout.tar'))}\n"
+            f"tar -C {q(str(REPO))} -xf {q(str(share / 'checkout.tar'))}\n"
+            f"tar -C {q(numba)} -xf {q(str(share / 'numba.tar'))}\n"
+            f"cd {q(str(VEHICLE_CHECKOUT))}\n"
+            "ip link set lo up\n"
+            f"modprobe -a {' '.join(CAN_MODULES)}\n")
 
 
 @dataclass(frozen=True)
@@ -138,11 +236,13 @@ def _prologue(share: Path) -> str:
 
 
 def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT_S,
-        host: Machine | None = None) -> GuestResult:
+        host: Machine | None = None, vehicle: bool = False) -> GuestResult:
     """Boot a guest, run `script` (sh) in it from the checkout, power off; its exit code and output.
 
     share: a host directory the guest may write (VTRACK_VM_SHARE in the script); a temporary one if
-    None. A guest that does not finish within `timeout` is killed (returncode -9)."""
+    None. vehicle: the vehicle guest (systemd as PID 1, the checkout installed at /opt/vtrack; call
+    `vehicle_missing()` first) instead of the snapshot. A guest that does not finish within `timeout`
+    is killed (returncode -9)."""
     host = host or machine()
     prepare()
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
@@ -151,11 +251,21 @@ def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT
         body = share / "guest-script.sh"
         log, code = share / "guest-output.txt", share / RESULT
         code.unlink(missing_ok=True)
-        body.write_text(f"{_prologue(share)}( {script}\n) > {shlex.quote(str(log))} 2>&1 < /dev/null\n"
+        disk = None
+        if vehicle:
+            disk = Path(scratch) / "vehicle.qcow2"
+            subprocess.run(["qemu-img", "create", "-q", "-f", "qcow2", "-F", "raw",
+                            "-b", str(vehicle_image()), str(disk)], check=True)
+            _checkout_tar(share / "checkout.tar")
+            with tarfile.open(share / "numba.tar", "w") as tar:
+                tar.add(NUMBA_GENERIC["NUMBA_CACHE_DIR"], arcname=".")
+        prologue = _vehicle_prologue(share) if vehicle else _prologue(share)
+        body.write_text(f"{prologue}( {script}\n) > {shlex.quote(str(log))} 2>&1 < /dev/null\n"
                         f"echo $? > {shlex.quote(str(code))}\n")
         env = {**os.environ, "PATH": f"{host.vng.parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"}
         start = time.monotonic()
-        proc = subprocess.Popen(host.command(body, share), cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+        proc = subprocess.Popen(host.command(body, share, root_disk=disk), cwd=REPO, env=env,
+                                stdin=subprocess.DEVNULL,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             console, _ = proc.communicate(timeout=timeout)
@@ -172,14 +282,14 @@ def run(script: str, *, share: Path | None = None, timeout: float = BOOT_TIMEOUT
                            f"{console_text}", wall)
 
 
-def pytest_in_guest(args: list[str], share: Path, *,
-                    timeout: float = 3 * GUEST_TEST_TIMEOUT_S) -> GuestResult:
+def pytest_in_guest(args: list[str], share: Path, *, timeout: float = 3 * GUEST_TEST_TIMEOUT_S,
+                    vehicle: bool = False) -> GuestResult:
     """One boot: the project's pytest with `args` (paths, options) inside the guest, its JUnit XML at
     share/junit.xml."""
     args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "-o", f"timeout={GUEST_TEST_TIMEOUT_S}",
             "--basetemp", "/tmp/guest-pytest",
             "--junitxml", str(share / "junit.xml")]
-    return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout)
+    return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout, vehicle=vehicle)
 
 
 def shell() -> int:
