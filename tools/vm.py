@@ -3,6 +3,7 @@
     .venv/bin/python tools/vm.py shell               # a root shell in the guest (vcan0 is up; exit leaves)
     .venv/bin/python tools/vm.py run 'candump -h'    # one command; its output and exit code
     .venv/bin/python tools/vm.py pytest tests/guest/test_socketcan.py -x   # guest tests by hand
+    .venv/bin/python tools/vm.py pytest --vehicle -x  # the vehicle guest's: systemd as PID 1
 
 The host kernel of the test machines has no SocketCAN. virtme-ng (PyPI, the `vng` command) boots an
 installed kernel (Debian's linux-image-amd64, with vcan, slcan and can-raw modules) with this machine's
@@ -154,7 +155,8 @@ def _vehicle_prologue(share: Path) -> str:
     exports = " ".join(f"{k}={shlex.quote(v)}" for k, v in GUEST_ENV.items())
     q = shlex.quote
     numba = NUMBA_GENERIC["NUMBA_CACHE_DIR"]
-    return (f"export {exports} VTRACK_VM_SHARE={q(str(share))} VTRACK_HOST_CHECKOUT={q(str(REPO))} "
+    return (f"export {exports} PYTHONUNBUFFERED=1 VTRACK_VM_SHARE={q(str(share))} "
+            f"VTRACK_HOST_CHECKOUT={q(str(REPO))} "
             f"PATH={q(str(VEHICLE_CHECKOUT / '.venv' / 'bin'))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
             f"mkdir -p {q(str(REPO))} {q(numba)}\n"
             f"tar -C {q(str(VEHICLE_CHECKOUT))} -xf {q(str(share / 'checkout.tar'))}\n"
@@ -320,8 +322,11 @@ def main(argv: list[str] | None = None) -> int:
     tests.add_argument("args", nargs=argparse.REMAINDER)
     for each in (one, tests):
         each.add_argument("--share", type=Path, help="keep what the guest writes ($VTRACK_VM_SHARE) here")
+        each.add_argument("--vehicle", action="store_true",
+                          help="the vehicle guest: systemd as PID 1, vtrack installed at /opt/vtrack "
+                               "(its image is built into the cache first when missing)")
     args = parser.parse_args(argv)
-    reason = missing()
+    reason = vehicle_missing() if getattr(args, "vehicle", False) else missing()
     if reason:
         print(f"vm: {reason}", file=sys.stderr)
         return 3
@@ -330,9 +335,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
         share = (args.share or Path(scratch)).resolve()
         if args.what == "run":
-            result = run(args.command, share=share)
+            result = run(args.command, share=share, vehicle=args.vehicle)
         else:
-            result = pytest_in_guest(args.args or ["tests/guest"], share)
+            default = "tests/guest_vehicle" if args.vehicle else "tests/guest"
+            result = pytest_in_guest(args.args or [default], share, vehicle=args.vehicle)
     sys.stdout.write(result.output)
     print(f"[guest exit {result.returncode}, {result.wall_s:.0f} s with the boot]", file=sys.stderr)
     return result.returncode

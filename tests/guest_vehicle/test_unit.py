@@ -37,6 +37,10 @@ WAIT_S = 300.0
 RESTART_MARGIN_S = 5.0
 # can0 for the test: a virtual interface made by systemd-networkd, as a USB adapter's driver would.
 VCAN_NETDEV = "[NetDev]\nName=can0\nKind=vcan\n"
+# Emulated speed, not a finding: under TCG on a shared host the service's imports take longer than the
+# unit's TimeoutStartSec=30s, and its first cycles longer than WatchdogSec=2s (a restart loop by the
+# watchdog was seen); docs/bridge.md, "On a vehicle computer", gives the figures.
+EMULATED_DROP_IN = "[Service]\nTimeoutStartSec=600s\nWatchdogSec=60s\n"
 
 
 def sh(*argv: str, check: bool = True, timeout: float = WAIT_S) -> subprocess.CompletedProcess[str]:
@@ -60,6 +64,11 @@ def wait_for(what: str, predicate, timeout: float = WAIT_S, every: float = 0.5):
             return value
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def step(what: str) -> None:
+    """Progress of the fixture, with the guest's uptime (the host sees it as the guest runs)."""
+    print(f"[{float(Path('/proc/uptime').read_text().split()[0]):7.1f} s] {what}", flush=True)
 
 
 def journal(*extra: str) -> str:
@@ -107,6 +116,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.P
     sh("python", "-m", "compileall", "-q", str(OPT / "bridge"), str(OPT / "vtrack"),
        str(OPT / "firmware_protocol"))
     sh("systemctl", "daemon-reload")
+    step("installed; starting systemd-networkd")
+    sh("systemctl", "start", "dbus")  # networkctl asks networkd over D-Bus (multi-user has it running)
     sh("systemctl", "enable", "--now", "systemd-networkd")
     wait_for("can0 (systemd-networkd)", lambda: Path("/sys/class/net/can0").exists(), 120)
     wait_for("can0 up", lambda: "UP" in sh("ip", "link", "show", "can0").stdout.split(">")[0], 120)
@@ -118,13 +129,27 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.P
     sim = subprocess.Popen(["chrt", "-f", str(CRAWLER_PRIORITY), sys.executable, "-c",
                             "from sim.cli import main; main()"], cwd=checkout, env=env,
                            stdout=log.open("wb"), stderr=subprocess.STDOUT)
+    step("can0 up; starting the crawler stand-in")
     wait_for("the crawler stand-in on can0", lambda: decoded(crawler_frames(1.0), CrawlerStatus), WAIT_S, 0)
-    started = time.monotonic()
-    sh("systemctl", "enable", "--now", UNIT)
-    print(f"systemctl enable --now {UNIT}: returned after {time.monotonic() - started:.1f} s (READY)")
+    drop_in = Path(f"/etc/systemd/system/{UNIT}.service.d/emulated.conf")
+    drop_in.parent.mkdir(parents=True, exist_ok=True)
+    drop_in.write_text(EMULATED_DROP_IN)
+    sh("systemctl", "daemon-reload")
+    step(f"crawler stand-in up; starting {UNIT}")
+    enabled = sh("systemctl", "enable", "--now", UNIT, check=False, timeout=900)
+    assert enabled.returncode == 0, f"{enabled.stderr}\n{journal('-n', '60')}"
+    props = {k: int(v) for k, v in show("ExecMainStartTimestampMonotonic",
+                                        "ActiveEnterTimestampMonotonic").items()}
+    ready_s = (props["ActiveEnterTimestampMonotonic"] - props["ExecMainStartTimestampMonotonic"]) / 1e6
+    step(f"{UNIT} READY {ready_s:.1f} s after its exec (systemd's timestamps), "
+         f"{int(props['ActiveEnterTimestampMonotonic']) / 1e6:.1f} s after the kernel started")
     yield sim
     sim.terminate()
     sim.wait(30)
+    share = os.environ.get("VTRACK_VM_SHARE")
+    if share:  # the whole boot's journal, for the docs' figures and a failure's cause
+        Path(share, "journal.txt").write_text(sh("journalctl", "-b", "-o", "short-monotonic",
+                                                 "--no-pager", check=False).stdout)
 
 
 def test_start_reaches_ready_with_a_status_line(installed: subprocess.Popen[bytes]) -> None:
@@ -257,8 +282,9 @@ def test_a_configuration_error_exits_2_without_a_restart_loop(installed: subproc
 
 
 def test_networkd_brings_up_can0_from_the_shipped_configuration(installed: subprocess.Popen[bytes]) -> None:
-    status = sh("networkctl", "status", "can0", "--no-pager", check=False).stdout
-    print(status)
+    done = sh("networkctl", "status", "can0", "--no-pager", check=False)
+    status = done.stdout
+    print(status, done.stderr)
     assert "80-can.network" in status, "80-can.network did not match can0"
     assert re.search(r"State: .*(configured|configuring)", status) or "carrier" in status, status
     print(sh("networkctl", "list", "--no-pager", check=False).stdout)
