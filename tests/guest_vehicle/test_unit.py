@@ -179,16 +179,17 @@ def test_loop_thread_is_fifo_and_memory_locked_within_the_limits(installed: subp
     assert max(fifo) <= LOOP_PRIORITY
     status = Path(f"/proc/{pid}/status").read_text()
     fields = dict(re.findall(r"^(\w+):\s+(.*)$", status, re.M))
-    print({k: fields[k] for k in ("Uid", "VmLck", "VmRSS", "Seccomp", "NoNewPrivs", "CapEff")})
-    assert int(fields["VmLck"].split()[0]) > 0, "no memory locked"
+    print({k: fields[k] for k in ("Uid", "VmLck", "VmRSS", "VmSize", "Seccomp", "NoNewPrivs", "CapEff")})
+    # mlockall's accounting counts whole locked mappings: at least what is resident.
+    assert int(fields["VmLck"].split()[0]) >= int(fields["VmRSS"].split()[0]) // 2, "memory not locked"
     limits = Path(f"/proc/{pid}/limits").read_text()
     assert re.search(r"Max realtime priority\s+50\s+50", limits), limits
-    assert re.search(r"Max locked memory\s+536870912\s+536870912", limits), limits
+    assert re.search(r"Max locked memory\s+unlimited\s+unlimited", limits), limits
     # The filters hold: seccomp on (SystemCallFilter=), no new privileges, no capabilities.
     assert fields["Seccomp"] == "2" and fields["NoNewPrivs"] == "1" and int(fields["CapEff"], 16) == 0
     realtime = [line for line in journal().splitlines() if "real-time:" in line]
     print(realtime[-1:])
-    assert realtime and "refused" not in realtime[-1], realtime
+    assert realtime and "refused" not in realtime[-1] and "not locked" not in realtime[-1], realtime
 
 
 def test_recordings_land_in_var_lib_vtrack_runs_under_the_dynamic_user(
