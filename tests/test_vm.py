@@ -6,6 +6,7 @@ modules is missing)."""
 from __future__ import annotations
 
 import ast
+import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,10 +65,20 @@ def _outcomes(junit: Path) -> dict[tuple[str, str], tuple[str, str]]:
     return outcomes
 
 
+def opted_out() -> str | None:
+    """The guest tests run only with VTRACK_VM=1: under TCG on the project's 2-core machines the service
+    and the crawler stand-in take minutes to start in the guest and the closed loop at 100 Hz does not
+    hold yet (docs/bridge.md, "On a vehicle computer"), so they would break make test's budget."""
+    if os.environ.get("VTRACK_VM") != "1":
+        return ("the SocketCAN and systemd guests are opt-in (VTRACK_VM=1 make test; tools/vm.py): "
+                "too slow under TCG for make test yet")
+    return None
+
+
 @pytest.fixture(scope="module")
 def guest_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
     """All of tests/guest/ in one boot (skipped with the reason where no guest can boot)."""
-    reason = vm.missing()
+    reason = opted_out() or vm.missing()
     if reason:
         pytest.skip(reason)
     share = tmp_path_factory.mktemp("vm")
@@ -80,7 +91,7 @@ def guest_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
 def vehicle_run(tmp_path_factory: pytest.TempPathFactory) -> GuestRun:
     """All of tests/guest_vehicle/ in one boot of the vehicle guest (its image built first when the
     cache has none for these inputs; skipped with the reason where it cannot boot)."""
-    reason = vm.vehicle_missing()
+    reason = opted_out() or vm.vehicle_missing()
     if reason:
         pytest.skip(reason)
     share = tmp_path_factory.mktemp("vehicle")

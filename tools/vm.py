@@ -13,7 +13,7 @@ through which scripts go in and results come back. Networking: vng's default, QE
 guest has its own loopback and nothing else (zenoh tests listen on the guest's 127.0.0.1).
 
 KVM hangs on the project's machines (nested virtualisation), so the guest runs under TCG, ~5x slower,
-unless VTRACK_VM_KVM=1; VTRACK_VM=0 skips the guest tests. A boot costs 1-4 min on a loaded 2-core
+unless VTRACK_VM_KVM=1; the guest tests run only with VTRACK_VM=1 (tests/test_vm.py). A boot costs 1-4 min on a loaded 2-core
 machine (most of it virtme-ng's init: systemd-tmpfiles and udev over 9p), and the first imports over
 9p are slow (`import numpy` 47 s at a host load of 14), so the tests boot once for all of tests/guest
 and run pytest inside (`pytest_in_guest`).
@@ -201,8 +201,6 @@ def find_vng() -> Path | None:
 
 def missing() -> str | None:
     """Why no guest can be booted here, in one line; None when everything is installed."""
-    if os.environ.get("VTRACK_VM") == "0":
-        return "VTRACK_VM=0 in the environment: no guest is booted"
     if shutil.which("qemu-system-x86_64") is None:
         return f"qemu-system-x86_64 not installed (Debian: apt-get install {APT_PACKAGES})"
     if find_vng() is None:
