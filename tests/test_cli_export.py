@@ -23,7 +23,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from harness.errors import CliError
-from station.can_log import read_can_log
+from station.can_log import ROUNDING_NS, read_can_log
 from station.main import main
 from station.mcap_file import CAN_FRAME, CAN_FRAME_MSG
 from station.recording import Recording, read_recording
@@ -266,7 +266,8 @@ def test_frames_from_before_the_vehicle_clock_are_left_out_with_a_warning(
             writer.on_message_received(can.Message(timestamp=t, arbitration_id=first.arbitration_id,
                                                    data=first.data, is_extended_id=first.is_extended_id))
     read = read_can_log(wall, offset)
-    assert [t for t, _ in read.frames] == [0, 500_000_000]
+    (first_ns, _), (later_ns, _) = read.frames  # the .log's microseconds and the offset's float rounding
+    assert first_ns == 0 and abs(later_ns - 500_000_000) <= ROUNDING_NS
     assert read.warnings == [f"--can-log {wall}: 1 frames from before the vehicle clock started left out"]
 
 
