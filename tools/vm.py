@@ -13,12 +13,13 @@ through which scripts go in and results come back. Networking: vng's default, QE
 guest has its own loopback and nothing else (zenoh tests listen on the guest's 127.0.0.1).
 
 KVM hangs on the project's machines (nested virtualisation), so the guest runs under TCG, ~5x slower,
-unless VTRACK_VM_KVM=1; the guest tests run only with VTRACK_VM=1 (tests/test_vm.py). A boot costs 1-4 min on a loaded 2-core
-machine (most of it virtme-ng's init: systemd-tmpfiles and udev over 9p), and the first imports over
+unless VTRACK_VM_KVM=1; the guest tests run only with VTRACK_VM=1 (tests/test_vm.py). A boot costs
+1-4 min on a loaded 2-core machine (most of it virtme-ng's init: systemd-tmpfiles and udev over 9p),
+and the first imports over
 9p are slow (`import numpy` 47 s at a host load of 14), so the tests boot once for all of tests/guest
 and run pytest inside (`pytest_in_guest`).
-Needs qemu-system-x86_64 (Debian qemu-system-x86), linux-image-amd64, kmod, can-utils (.ci/run installs
-them) and virtme-ng (the dev extra); `missing()` says what is not there.
+Needs qemu-system-x86_64 (Debian qemu-system-x86), linux-image-amd64, kmod, can-utils (`VTRACK_VM=1
+bash .ci/run` installs them) and virtme-ng (the dev extra); `missing()` says what is not there.
 """
 
 from __future__ import annotations
