@@ -63,6 +63,14 @@ def _doctor(env: dict[str, str], json_path: Path,
                           timeout=STARTUP_S)
 
 
+def _threads(bench: Bench, path: Path) -> None:
+    """Each thread of the simulator and the service with its policy, priority and CPU share (ps), kept
+    with the run's artefacts: what starved whom in an emulated guest."""
+    pids = [str(p.pid) for p in (bench.sim, bench.bridge) if p is not None]
+    ps = ["ps", "-L", "-o", "pid,tid,cls,rtprio,pcpu,time,comm", "-p", ",".join(pids)]
+    path.write_text(subprocess.run(ps, capture_output=True, text=True).stdout)
+
+
 def _bad_crc_frame() -> can.Message:
     """A TrackSpeeds frame whose CRC byte is wrong (everything else valid)."""
     good = encode_frame(TrackSpeeds(0.1, 0.1), 3, 0.0)
@@ -91,6 +99,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
             bench.start_sim()
             bench.start_bridge()
             bench.wait_ready(STARTUP_S)
+            _threads(bench, workdir / "threads-ready.txt")
             doctor = _doctor(bench.env, workdir / "doctor.json")
             before = bench.wait_telemetry(lambda s: True, 30.0)["frames"]
             cansend = f"{bad.arbitration_id:03X}#{bytes(bad.data).hex().upper()}"
@@ -102,6 +111,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
             end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 120.0)
             after = bench.wait_telemetry(lambda s: True, 30.0)["frames"]
             errors = truth_errors(bench.truth(), trajectory, tracking["wall"])
+            _threads(bench, workdir / "threads-end.txt")
             assert bench.bridge is not None
             bench.kill_bridge(15)  # SIGTERM: the --can-log is flushed and closed
             bench.bridge.wait(120)
@@ -154,15 +164,16 @@ def test_candumps_capture_decodes_against_the_dbc_with_valid_counters_and_crc(ru
         assert (m["counter_repeats"], m["counter_skips"]) == (0, 0), (name, m)
 
 
-def test_motor_command_runs_at_its_dbc_cycle_time(run: Run) -> None:
-    """The median interval of MotorCommand in the capture (kernel timestamps) against GenMsgCycleTime,
-    at the rate the guest runs the loop; +-20 %, as `vtrack doctor` judges the crawler's messages."""
+def test_motor_command_runs_at_the_configured_control_rate(run: Run) -> None:
+    """The median interval of MotorCommand in the capture (kernel timestamps) against the rate the guest
+    runs the loop at (GUEST_RATE_HZ), +-20 %, as `vtrack doctor` judges the crawler's messages. The DBC's
+    GenMsgCycleTime is what a real vehicle computer must hold (the loop's default rate, checked on the
+    host); an emulated guest is too slow to be judged against it (docs/bridge.md, "On a vehicle computer")."""
     stamps = [m.timestamp for m in run.capture if m.arbitration_id == MESSAGE_IDS[MotorCommand]]
     median = statistics.median(np.diff(stamps))
     print(f"\nMotorCommand: {len(stamps)} frames, median interval {1e3 * median:.2f} ms "
-          f"(DBC {1e3 / RATES_HZ[MotorCommand]:g} ms, loop at {GUEST_RATE_HZ:g} Hz)")
+          f"(loop at {GUEST_RATE_HZ:g} Hz; DBC {1e3 / RATES_HZ[MotorCommand]:g} ms on a vehicle computer)")
     assert median == pytest.approx(1.0 / GUEST_RATE_HZ, rel=0.2)
-    assert RATES_HZ[MotorCommand] == GUEST_RATE_HZ, "the guest runs the loop at the DBC's rate"
 
 
 def test_a_bad_crc_frame_from_cansend_is_counted_and_ignored(run: Run) -> None:
