@@ -14,9 +14,9 @@ if os.environ.get("VTRACK_IN_GUEST") != "1":
     pytest.skip("guest tests run inside the VM (tests/test_vm.py boots it)", allow_module_level=True)
 
 # The control rate of the service in the guest (see docs/bridge.md, "On a vehicle computer"): at the
-# DBC's 100 Hz a cycle took 3-18 ms of CPU under TCG (host idle to load 3), the loop at FIFO 50 overran
-# 300-570 times per 10 s and so never slept, and the service's own receiver (FIFO 40) got no CPU beside
-# the crawler stand-in (FIFO 70) on the other vCPU: "no crawler heard on the bus for more than 1 s".
+# DBC's 100 Hz a cycle took 3-18 ms of CPU under TCG (host load 0.4-3.8) and the loop overran 23-57 %
+# of its cycles; at 25 Hz alone it overran 1 in ~350. (Beside the crawler stand-in it still overruns:
+# the loop's cost is per frame decoded, and the stand-in runs behind real time; both measured there.)
 # A vehicle computer must hold the DBC's cycle (the host tests run the loop at it).
 GUEST_RATE_HZ = 25.0
 # How long the processes may take to come up: alone in the guest the service took 4 min 21 s from its
@@ -25,21 +25,6 @@ GUEST_RATE_HZ = 25.0
 # loop (50) and threads (40), as its own microcontroller would be; not before, as at real-time
 # priority its minutes of imports starved the service's.
 STARTUP_S = 900.0
-
-
-SOFTIRQ_PRIORITY = 80  # the kernel's softirq threads, above every real-time process of the tests
-
-
-@pytest.fixture(autouse=True, scope="session")
-def softirq_above_the_tests() -> None:
-    """ksoftirqd at SCHED_FIFO, as a real-time kernel runs it: a vcan frame is delivered to the
-    receiving sockets in a softirq, which under TCG often outlasts its budget in the sender's context
-    and is handed to ksoftirqd (SCHED_OTHER). The crawler stand-in at FIFO 70, behind real time and so
-    never sleeping, then kept its vCPU's ksoftirqd from running: the service's receiver heard no frame
-    for more than 1 s while candump's kernel timestamps had no gap above 0.1 s."""
-    pids = subprocess.run(["pgrep", "-x", "ksoftirqd/[0-9]+"], capture_output=True, text=True).stdout.split()
-    for pid in pids:
-        subprocess.run(["chrt", "-f", "-p", str(SOFTIRQ_PRIORITY), pid], check=True, capture_output=True)
 
 
 def guest_bridge_toml() -> str:
