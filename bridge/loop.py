@@ -255,16 +255,17 @@ class ControlLoop:
         self._estimate = estimate
         self._watch_bus(now)
         self._check_faults(now, estimate)
-        c = estimate.covariance
+        source = self.strategy.source
+        # Only the plan model uses the plan and the velocities' covariance (Eq. 6's): off by default,
+        # and then neither is worked out in the cycle.
+        planned = isinstance(source, PredictedParameters) and source.predictor.config.plan_model
         motion = Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega, estimate.v_l, estimate.v_r,
-                        (float(c[3, 3]), float(c[3, 4]), float(c[3, 5]), float(c[4, 4]), float(c[4, 5]),
-                         float(c[5, 5])))
+                        estimate.velocity_covariance() if planned else None)
         try:
             self._measured = virtual_robot(motion.v_ox, motion.v_oy, motion.omega, motion.v_r, motion.v_l)
         except UnobservableError:
             self._measured = None
-        source = self.strategy.source
-        if isinstance(source, PredictedParameters):  # the plan model learns and predicts from the plan
+        if planned:  # the plan model learns and predicts from the plan
             tracking = self.state is BridgeState.TRACKING and self.program is None
             source.set_plan(self.trajectory if tracking else None, now - self._t_start)
         if estimate.status.converged:

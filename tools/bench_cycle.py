@@ -80,15 +80,13 @@ def run(cycles: int, sleep_s: float = 0.0) -> dict[str, np.ndarray]:
         estimate = estimator.estimate(now)
         t1 = clock()
         if estimate.status.converged:
-            cov = estimate.covariance
             cfg = predictor.config
             if cfg.plan_model:  # as PredictedParameters.set_plan: the plan only for the plan model
                 predictor.set_plan(plan_point(trajectory, math.fmod(now, trajectory.duration),
                                               cfg.plan_lead_s, cfg.plan_delay_s))
             robot = predictor.update(Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega,
                                             estimate.v_l, estimate.v_r,
-                                            (float(cov[3, 3]), float(cov[3, 4]), float(cov[3, 5]),
-                                             float(cov[4, 4]), float(cov[4, 5]), float(cov[5, 5]))))
+                                            estimate.velocity_covariance() if cfg.plan_model else None))
         t2 = clock()
         controller.command(trajectory, math.fmod(now, trajectory.duration), estimate.pose, robot)
         t3 = clock()

@@ -221,6 +221,13 @@ class Estimate:
     covariance: np.ndarray
     status: EstimatorStatus
 
+    def velocity_covariance(self) -> tuple[float, float, float, float, float, float]:
+        """The (v_ox, v_oy, omega) block as Motion.covariance takes it:
+        (S_xx, S_xy, S_xw, S_yy, S_yw, S_ww)."""
+        c = self.covariance
+        return (float(c[3, 3]), float(c[3, 4]), float(c[3, 5]), float(c[4, 4]), float(c[4, 5]),
+                float(c[5, 5]))
+
 
 class _PlanarEkf(ExtendedKalmanFilter):
     """filterpy's EKF with the crawler's motion model as predict_x (which also sets F and Q).

@@ -210,7 +210,6 @@ class RadiusTable:
         a, b = robots[i - 1], robots[i]
         return VirtualRobot(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.tread + f * (b.tread - a.tread))
 
-
     def by_path_curvature(self, gauge: float) -> Callable[[float], VirtualRobot]:
         """The table as a function of the path curvature omega / V of the virtual centre that a turn at
         belt curvature kappa_b = 2 (v_r - v_l) / (B (v_r + v_l)) drives: omega / V = kappa_b B / T' (Eq. 5);
