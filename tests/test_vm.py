@@ -66,9 +66,10 @@ def _outcomes(junit: Path) -> dict[tuple[str, str], tuple[str, str]]:
 
 
 def opted_out() -> str | None:
-    """The guest tests run only with VTRACK_VM=1: under TCG on the project's 2-core machines the service
-    and the crawler stand-in take minutes to start in the guest and the closed loop at 100 Hz does not
-    hold yet (docs/bridge.md, "On a vehicle computer"), so they would break make test's budget."""
+    """The guest tests run only with VTRACK_VM=1: under TCG on the project's 2-core machines the guest
+    does not yet carry the service's ~700 received frames per second reliably, and the closed loop has
+    not passed there (docs/bridge.md, "On a vehicle computer"); a failing guest run of 10-25 min would
+    also break make test's budget."""
     if os.environ.get("VTRACK_VM") != "1":
         return ("the SocketCAN and systemd guests are opt-in (VTRACK_VM=1 make test; tools/vm.py): "
                 "too slow under TCG for make test yet")

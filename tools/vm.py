@@ -12,14 +12,17 @@ everything else (the checkout and its .venv) read-only, and one shared directory
 through which scripts go in and results come back. Networking: vng's default, QEMU's `-net none`: the
 guest has its own loopback and nothing else (zenoh tests listen on the guest's 127.0.0.1).
 
-KVM hangs on the project's machines (nested virtualisation), so the guest runs under TCG, ~5x slower,
-unless VTRACK_VM_KVM=1; the guest tests run only with VTRACK_VM=1 (tests/test_vm.py). A boot costs
+The crawler stand-in runs here on the host and reaches the guest as a USB-CAN adapter of the slcan kind
+(CrawlerLine): the guest's can0 is a real slcan interface. KVM hangs on the project's machines (nested
+virtualisation), so the guest runs under TCG, ~12x slower for Python, unless VTRACK_VM_KVM=1; the
+guest tests run only with VTRACK_VM=1 (tests/test_vm.py). A boot costs
 1-4 min on a loaded 2-core machine (most of it virtme-ng's init: systemd-tmpfiles and udev over 9p),
 and the first imports over
 9p are slow (`import numpy` 47 s at a host load of 14), so the tests boot once for all of tests/guest
 and run pytest inside (`pytest_in_guest`).
-Needs qemu-system-x86_64 (Debian qemu-system-x86), linux-image-amd64, kmod, can-utils (`VTRACK_VM=1
-bash .ci/run` installs them) and virtme-ng (the dev extra); `missing()` says what is not there.
+Needs qemu-system-x86_64 (Debian qemu-system-x86), linux-image-amd64, kmod, can-utils, busybox-static,
+file (`VTRACK_VM=1 bash .ci/run` installs them) and virtme-ng (the dev extra); `missing()` says what is
+not there.
 """
 
 from __future__ import annotations
@@ -34,9 +37,13 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script: the checkout's packages
+from harness.testbench import free_tcp_port, realtime_process
 
 REPO = Path(__file__).resolve().parent.parent
 CAN_MODULES = ("vcan", "slcan", "can-raw")
@@ -44,8 +51,9 @@ MEMORY = "2G"
 CPUS = 2
 BOOT_TIMEOUT_S = 600.0  # a boot alone takes up to ~3 min on a loaded 2-core machine
 GUEST_TEST_TIMEOUT_S = 1500  # pytest-timeout inside the guest (a module's bench starts in minutes)
+GUEST_BASETEMP = "/tmp/vtrack-pytest"  # the guest tests' directories, in the guest's RAM
 RESULT = "exit-code"  # file in the share holding the script's exit code
-APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils"
+APT_PACKAGES = "qemu-system-x86 linux-image-amd64 kmod can-utils busybox-static file"
 # Inside the guest: the service and the tests find the checkout and its .venv like on the host. The
 # checkout is read-only there, and numba refuses to cache where it cannot write; under TCG compiling
 # the simulator's core takes minutes. It is compiled on the host for a generic CPU (`prepare`) into a
@@ -65,15 +73,26 @@ class Machine:
     kvm: bool
 
     def command(self, script: Path, share: Path, *, interactive: bool = False,
-                root_disk: Path | None = None) -> list[str]:
+                root_disk: Path | None = None, crawler_port: int | None = None) -> list[str]:
         """vng's command line: this kernel, no network but loopback, `share` writable, `script` run.
 
         root_disk: boot that disk (the vehicle image's copy-on-write overlay) with systemd as PID 1
-        instead of the snapshot; its boot job (tools/vehicle-guest-run.sh) runs share/guest-script.sh."""
+        instead of the snapshot; its boot job (tools/vehicle-guest-run.sh) runs share/guest-script.sh.
+        crawler_port: the USB-CAN adapter's serial line (CrawlerLine) as the guest's virtio console,
+        its host end a server on this loopback TCP port."""
         argv = [str(self.vng), "--run", str(self.kernel), "--cpus", str(CPUS), "--memory", MEMORY,
                 "--force-9p", "--rwdir", str(share)]
         if not self.kvm:
             argv.append("--disable-kvm")
+        # vng gives each of its 7 virtio serial ports a controller of its own, each with 31 ports' worth
+        # of virtqueues: 453 eventfds, all polled by QEMU's main loop on every event, which then took a
+        # whole host core and served 9p and the crawler's line late. Two ports per controller suffice.
+        opts = "-global virtio-serial-pci.max_ports=2"
+        if crawler_port is not None:
+            opts += (f" -chardev socket,id=crawler,host=127.0.0.1,port={crawler_port},server=on,wait=off"
+                     " -device virtio-serial-pci,id=crawlerline"
+                     " -device virtconsole,chardev=crawler,name=crawler")
+        argv.append(f"--qemu-opts={opts}")
         if root_disk is not None:
             return [*argv, "--systemd", "--root-disk", str(root_disk), "--root-fstype", "ext4", "--rw",
                     "--append", VEHICLE_BOOT]
@@ -94,6 +113,85 @@ VEHICLE_IMAGE_SIZE = "4G"
 VEHICLE_BUILD_TIMEOUT_S = 1200  # ~5 min here; Debian's mirror and PyPI may be slower
 VEHICLE_BOOT = ("panic=-1 systemd.run=/usr/local/sbin/vtrack-guest-run "
                 "systemd.run_success_action=poweroff-force systemd.run_failure_action=poweroff-force")
+
+
+# The crawler stand-in of the snapshot guest runs here on the host, outside the guest, as a crawler's
+# microcontroller is outside the vehicle computer: under TCG, inside the guest, it ran at 0.4-0.8x real
+# time and took the emulated CPUs from the service (docs/bridge.md, "On a vehicle computer"). It reaches
+# the guest as a USB-CAN adapter of the slcan kind does (Lawicel ASCII over a serial line, as CANable
+# or USBtin): vtrack-sim speaks python-can's slcan interface on the host end of a QEMU virtio console,
+# and in the guest slcand attaches its end (/dev/hvc0) to the kernel's slcan driver as can0.
+CRAWLER_TTY = "/dev/hvc0"
+CRAWLER_IFACE = "can0"
+CRAWLER_BITRATE = 500_000
+CRAWLER_PRIORITY = 70  # SCHED_FIFO on the host: its own processor, as a crawler's firmware has
+# `sh $VTRACK_VM_SHARE/adapter.sh plug|unplug`: the adapter plugged in (slcand, a new can0, up) or
+# pulled out (slcand stopped, can0 gone), for the prologue and the fault tests alike.
+ADAPTER_SCRIPT = f"""case "$1" in
+plug)
+    slcand -o -s6 {CRAWLER_TTY} {CRAWLER_IFACE} || exit 1
+    for _ in $(seq 100); do [ -e /sys/class/net/{CRAWLER_IFACE} ] && break; sleep 0.1; done
+    ip link set {CRAWLER_IFACE} up ;;
+unplug)
+    pkill -x slcand
+    for _ in $(seq 100); do [ -e /sys/class/net/{CRAWLER_IFACE} ] || break; sleep 0.1; done
+    [ ! -e /sys/class/net/{CRAWLER_IFACE} ] ;;
+*) echo "usage: adapter.sh plug|unplug" >&2; exit 2 ;;
+esac
+"""
+# The guest's clock set from this machine's (the guest's RTC has whole seconds): the mtime the host's
+# filesystem gives a file the guest creates in the share, against the guest's clock around it. The
+# stand-in's truth rows carry this machine's Unix time, the service's telemetry the guest's.
+CLOCK_SYNC = """import os, sys, time
+path = os.path.join(os.environ["VTRACK_VM_SHARE"], ".clock")
+before = time.time_ns(); open(path, "w").close(); host = os.stat(path).st_mtime_ns; after = time.time_ns()
+offset = host - (before + after) // 2
+time.clock_settime_ns(time.CLOCK_REALTIME, time.time_ns() + offset)
+print(f"guest clock set by {offset / 1e6:+.1f} ms (+-{(after - before) / 2e6:.1f} ms)", file=sys.stderr)
+"""
+
+
+class CrawlerLine:
+    """The host end of the guest's USB-CAN adapter: vtrack-sim on python-can's slcan interface, started
+    when the guest has plugged the adapter in (share/crawler/request, so that no frames pile up in a
+    console nobody reads) and stopped after the guest. Its truth CSV and log are in share/crawler."""
+
+    def __init__(self, share: Path) -> None:
+        self.dir = share / "crawler"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "request").unlink(missing_ok=True)
+        self.port = free_tcp_port()
+        self.sim: subprocess.Popen[bytes] | None = None
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="crawler-line", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while not (self.dir / "request").exists():
+            if self._done.wait(0.2):
+                return
+        env = {**os.environ, "CAN_INTERFACE": "slcan", "CAN_CHANNEL": f"socket://127.0.0.1:{self.port}",
+               "CAN_CONFIG": f'{{"bitrate": {CRAWLER_BITRATE}}}', "PYTHONPATH": str(REPO)}
+        with open(self.dir / "sim.log", "wb") as log:
+            launcher = "from sim.cli import main; raise SystemExit(main())"
+            argv = [sys.executable, "-c", launcher, "--truth", str(self.dir / "truth.csv")]
+            self.sim = subprocess.Popen(argv, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+        time.sleep(1.0)  # its threads exist once the bus is open
+        done = realtime_process(self.sim.pid, CRAWLER_PRIORITY)
+        print(f"vm: crawler stand-in on the adapter's line, {done}", file=sys.stderr)
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join()
+        if self.sim is not None and self.sim.poll() is None:
+            self.sim.terminate()
+            try:
+                self.sim.wait(10)
+            except subprocess.TimeoutExpired:
+                self.sim.kill()
+                self.sim.wait()
 
 
 def cache_dir() -> Path:
@@ -200,12 +298,33 @@ def find_vng() -> Path | None:
     return Path(found) if found else None
 
 
+def _static(binary: str) -> bool:
+    """Whether an ELF executable on PATH is statically linked (no PT_INTERP program header)."""
+    found = shutil.which(binary)
+    if found is None:
+        return False
+    with open(found, "rb") as f:
+        head = f.read(64)
+        if head[:4] != b"\x7fELF" or head[4] != 2:  # 64-bit ELF only
+            return False
+        fields = ((32, 40), (54, 56), (56, 58))  # e_phoff, e_phentsize, e_phnum
+        phoff, phentsize, phnum = (int.from_bytes(head[a:b], "little") for a, b in fields)
+        f.seek(phoff)
+        table = f.read(phentsize * phnum)
+    return all(int.from_bytes(table[i:i + 4], "little") != 3 for i in range(0, len(table), phentsize))
+
+
 def missing() -> str | None:
     """Why no guest can be booted here, in one line; None when everything is installed."""
     if shutil.which("qemu-system-x86_64") is None:
         return f"qemu-system-x86_64 not installed (Debian: apt-get install {APT_PACKAGES})"
     if find_vng() is None:
         return "vng not installed (virtme-ng, in the dev extra: make test installs it)"
+    if not any(_static(name) for name in ("busybox-static", "busybox.static", "busybox")):
+        return ("no statically linked busybox for virtme-ng's initramfs "
+                "(Debian: apt-get install busybox-static)")
+    if shutil.which("file") is None:
+        return "file(1) not installed, virtme-ng needs it (Debian: apt-get install file)"
     kernel = _kernel_with_can()
     if isinstance(kernel, str):
         return kernel
@@ -230,14 +349,21 @@ def prepare() -> None:
 
 def _prologue(share: Path) -> str:
     """Shell run first in the guest: the checkout as working directory, its .venv first on PATH, the
-    CAN modules loaded, vcan0 up."""
+    CAN modules loaded, the clock set from the host's, the crawler's adapter plugged in (can0 up) and
+    the host asked to start the crawler on it."""
     exports = " ".join(f"{k}={shlex.quote(v)}" for k, v in GUEST_ENV.items())
     venv = REPO / ".venv" / "bin"
-    return (f"export {exports} VTRACK_VM_SHARE={shlex.quote(str(share))} "
-            f"PATH={shlex.quote(str(venv))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
-            f"cd {shlex.quote(str(REPO))}\n"
+    (share / "adapter.sh").write_text(ADAPTER_SCRIPT)
+    q = shlex.quote
+    return (f"export {exports} VTRACK_VM_SHARE={q(str(share))} "
+            f"VTRACK_CRAWLER_TRUTH={q(str(share / 'crawler' / 'truth.csv'))} "
+            f"PATH={q(str(venv))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
+            f"cd {q(str(REPO))}\n"
             "ip link set lo up\n"
-            f"modprobe -a {' '.join(CAN_MODULES)}\n")
+            f"modprobe -a {' '.join(CAN_MODULES)}\n"
+            f"python -c {q(CLOCK_SYNC)}\n"
+            f"sh {q(str(share / 'adapter.sh'))} plug && mkdir -p {q(str(share / 'crawler'))} "
+            f"&& : > {q(str(share / 'crawler' / 'request'))}\n")
 
 
 def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TEST_TIMEOUT_S,
@@ -249,7 +375,8 @@ def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TE
     `vehicle_missing()` first) instead of the snapshot. A guest that does not finish within `timeout`
     is killed (returncode -9)."""
     host = host or machine()
-    prepare()
+    if vehicle:
+        prepare()  # its crawler stand-in runs inside the guest
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
         share = share or Path(scratch)
         share.mkdir(parents=True, exist_ok=True)
@@ -268,15 +395,22 @@ def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TE
         body.write_text(f"{prologue}( {script}\n) > {shlex.quote(str(log))} 2>&1 < /dev/null\n"
                         f"echo $? > {shlex.quote(str(code))}\n")
         env = {**os.environ, "PATH": f"{host.vng.parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"}
+        line = None if vehicle else CrawlerLine(share)
         start = time.monotonic()
-        proc = subprocess.Popen(host.command(body, share, root_disk=disk), cwd=REPO, env=env,
-                                stdin=subprocess.DEVNULL,
+        proc = subprocess.Popen(host.command(body, share, root_disk=disk,
+                                             crawler_port=line.port if line else None),
+                                cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
         try:
+            if line is not None:
+                line.start()
             console, _ = proc.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)  # vng's own process group: qemu and its helpers
             console, _ = proc.communicate()
+        finally:
+            if line is not None:
+                line.stop()
         wall = time.monotonic() - start
         output = log.read_text(errors="replace") if log.exists() else ""
         if code.exists() and code.read_text().strip().lstrip("-").isdigit():
@@ -290,26 +424,37 @@ def run(script: str, *, share: Path | None = None, timeout: float = 3 * GUEST_TE
 def pytest_in_guest(args: list[str], share: Path, *, timeout: float = 3 * GUEST_TEST_TIMEOUT_S,
                     vehicle: bool = False) -> GuestResult:
     """One boot: the project's pytest with `args` (paths, options) inside the guest, its JUnit XML at
-    share/junit.xml and its tests' directories (the benches' logs) under share/pytest."""
+    share/junit.xml and its tests' directories (the benches' logs) under share/pytest.
+
+    The tests work in the guest's own /tmp (RAM) and their directories are copied to the share at the
+    end: every 9p request is served by QEMU's main loop, which the crawler's frames already keep busy,
+    and the benches' logs, candump captures and recordings written through it slowed everything else
+    reading over 9p (a `vtrack doctor` start took more than 4 min)."""
     args = [*args, "-p", "no:cacheprovider", "-o", "addopts=-ra -q", "-o", f"timeout={GUEST_TEST_TIMEOUT_S}",
-            "--basetemp", str(share / "pytest"),  # the benches' logs come back with the results
-            "--junitxml", str(share / "junit.xml")]
-    return run(f"python -m pytest {shlex.join(args)}", share=share, timeout=timeout, vehicle=vehicle)
+            "--basetemp", GUEST_BASETEMP, "--junitxml", str(share / "junit.xml")]
+    keep = f"cp -a {GUEST_BASETEMP} {shlex.quote(str(share / 'pytest'))}"
+    return run(f"python -m pytest {shlex.join(args)}; code=$?; {keep}; exit $code", share=share,
+               timeout=timeout, vehicle=vehicle)
 
 
 def shell() -> int:
     """An interactive root shell in the guest (vng's console); `. SHARE/setup.sh` sets it up as the
     tests' guests are (checkout, .venv on PATH, CAN modules, vcan0 up)."""
     host = machine()
-    prepare()
     with tempfile.TemporaryDirectory(prefix="vtrack-vm-") as scratch:
         setup = Path(scratch) / "setup.sh"
         vcan0 = "ip link add dev vcan0 type vcan && ip link set vcan0 up\n"
         setup.write_text(_prologue(Path(scratch)) + vcan0)
-        print(f"vm: in the guest run `. {setup}` (checkout, .venv, vcan0); `exit` powers it off",
-              file=sys.stderr)
+        print(f"vm: in the guest run `. {setup}` (checkout, .venv, the crawler on can0, vcan0); `exit` "
+              "powers it off", file=sys.stderr)
         env = {**os.environ, "PATH": f"{host.vng.parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"}
-        return subprocess.call(host.command(setup, Path(scratch), interactive=True), cwd=REPO, env=env)
+        line = CrawlerLine(Path(scratch))
+        line.start()
+        try:
+            return subprocess.call(host.command(setup, Path(scratch), interactive=True,
+                                                crawler_port=line.port), cwd=REPO, env=env)
+        finally:
+            line.stop()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,24 +1,36 @@
 """What the tests inside the guest share (tools/vm.py boots it; tests/test_vm.py collects the results):
-SocketCAN interfaces made with iproute2 as root, the bench's settings for an emulated machine."""
+the crawler on can0 behind its USB-CAN adapter, SocketCAN interfaces made with iproute2 as root, the
+bench's settings for an emulated machine.
+
+The crawler stand-in runs on the host, outside the guest (tools/vm.py CrawlerLine), for the whole boot:
+the guest's can0 is its slcan adapter, its truth CSV is read through the share. Each bench starts the
+service only, and drives trajectories given in the vehicle's frame from wherever the crawler is."""
 
 from __future__ import annotations
 
 import os
 import subprocess
+import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from harness.testbench import TOLERANT_SENSORS_TOML
+from harness.testbench import Bench, read_truth, truth_errors
+from vtrack.geometry import Pose2D
+from vtrack.trajectory import Trajectory
 
 if os.environ.get("VTRACK_IN_GUEST") != "1":
     pytest.skip("guest tests run inside the VM (tests/test_vm.py boots it)", allow_module_level=True)
+
+CAN0 = "can0"  # the crawler's adapter (tools/vm.py CRAWLER_IFACE)
 
 # The control rate of the service in the guest (see docs/bridge.md, "On a vehicle computer"): at the
 # DBC's 100 Hz a cycle took 3-18 ms of CPU under TCG (host load 0.4-3.8) and the loop overran 23-57 %
 # of its cycles; at 25 Hz alone it overran 1 in ~350. (Beside the crawler stand-in it still overruns:
 # the loop's cost is per frame decoded, and the stand-in runs behind real time; both measured there.)
 # A vehicle computer must hold the DBC's cycle (the host tests run the loop at it).
-GUEST_RATE_HZ = 25.0
+GUEST_RATE_HZ = 10.0
 # How long the processes may take to come up: alone in the guest the service took 4 min 21 s from its
 # start to zenoh (host load 13); beside the simulator's start, more than 400 s. Bench.wait_ready then
 # raises the crawler stand-in to SCHED_FIFO 70 (harness.testbench.SIM_PRIORITY), above the service's
@@ -28,8 +40,17 @@ STARTUP_S = 900.0
 
 
 def guest_bridge_toml() -> str:
-    """The service's configuration for the guest: the bench's tolerant sensor timeouts."""
-    return TOLERANT_SENSORS_TOML
+    """The service's configuration for the guest: sensor timeouts of a second, and its threads other
+    than the loop at the ordinary scheduler.
+
+    Under TCG the CAN receiver alone takes ~60 % of an emulated CPU (6 % on the host); at SCHED_FIFO 40
+    it starved the kernel's tty workers that carry the slcan adapter's frames (SCHED_OTHER kworkers):
+    the loop overran 30-113 times per 10 s, heard no crawler for >1 s and its transmit queue filled.
+    With `threads_priority = 0`: no overrun in 50 s (tools/vm.py run, 25 Hz, measured per thread from
+    /proc). Frames still reach the service up to ~1 s late when another process starts beside it (a
+    `vtrack doctor`: "sensor(s) silent: pose" at the bench's 0.4 s), so each sensor may be silent 1 s."""
+    sensors = "".join(f"{name}_timeout_s = 1.0\n" for name in ("belts", "gyro", "ground_velocity", "pose"))
+    return f"[sensors]\n{sensors}[realtime]\nthreads_priority = 0\n"
 
 
 def socketcan_env(channel: str) -> dict[str, str]:
@@ -46,3 +67,40 @@ def ifindex(name: str) -> int:
     """The kernel's index of a network interface."""
     with open(f"/sys/class/net/{name}/ifindex") as f:
         return int(f.read())
+
+
+def adapter(action: str) -> None:
+    """The crawler's USB-CAN adapter plugged in ("plug": slcand, a new can0, up) or pulled out
+    ("unplug"), by the same script that plugged it in at boot (tools/vm.py ADAPTER_SCRIPT)."""
+    subprocess.run(["sh", str(Path(os.environ["VTRACK_VM_SHARE"]) / "adapter.sh"), action], check=True,
+                   capture_output=True, text=True)
+
+
+def crawler_bench(workdir: Path, bridge_args: list[str]) -> Bench:
+    """A bench of the service alone on can0, with the host's crawler stand-in as its crawler."""
+    bench = Bench(workdir, bridge_args=bridge_args, bridge_env=socketcan_env(CAN0), startup_s=STARTUP_S)
+    bench.truth_path = Path(os.environ["VTRACK_CRAWLER_TRUTH"])
+    return bench
+
+
+def crawler_pose(bench: Bench, after: float) -> Pose2D:
+    """The crawler's true pose in the first truth row newer than `after` (Unix time)."""
+    end = time.monotonic() + 60.0
+    while True:
+        truth = read_truth(bench.truth_path)
+        if truth and truth["wall"][-1] > after:
+            i = int(np.searchsorted(truth["wall"], after, side="right"))
+            return Pose2D(float(truth["x"][i]), float(truth["y"][i]), float(truth["theta"][i]))
+        assert time.monotonic() < end, "no truth rows from the crawler stand-in"
+        time.sleep(0.2)
+
+
+def placed_errors(bench: Bench, trajectory: Trajectory, pose: Pose2D, accepted_wall: float) -> np.ndarray:
+    """truth_errors of a vehicle-frame trajectory placed at the crawler's pose of its upload."""
+    return truth_errors(bench.truth(), trajectory.transformed(pose), accepted_wall)
+
+
+def phase(what: str, since: float) -> None:
+    """One line of a guest bench's progress (pytest -s shows it live in the share's guest-output.txt):
+    how long each step took in the emulated guest."""
+    print(f"[guest {time.strftime('%H:%M:%S')}] {what} after {time.monotonic() - since:.0f} s", flush=True)

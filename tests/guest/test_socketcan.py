@@ -1,7 +1,8 @@
-"""SocketCAN end to end, in the guest: vtrack-sim and vtrack-bridge on vcan0 through python-can's socketcan
-interface, a figure-eight over zenoh (guest loopback) to FINISHED, and can-utils as the independent
-client: candump's capture decodes against the DBC, a bad-CRC frame from cansend is counted and ignored,
-canplayer replays the service's --can-log onto vcan0 for `vtrack doctor`.
+"""SocketCAN end to end, in the guest: vtrack-bridge on can0 through python-can's socketcan interface, the
+crawler stand-in behind can0's USB-CAN adapter (slcan; tools/vm.py), a figure-eight over zenoh (guest
+loopback) to FINISHED, and can-utils as the independent client: candump's capture decodes against the
+DBC, a bad-CRC frame from cansend is counted and ignored, canplayer replays the service's --can-log onto
+vcan0 for `vtrack doctor`.
 
 One run of the bench serves the module (a start costs a minute of imports under TCG); the tests judge
 its artefacts. Margins, no timings judged: the guest is emulated and shares a loaded host."""
@@ -26,12 +27,17 @@ import pytest
 from firmware_protocol.buscheck import BusCheck
 from firmware_protocol.codec import MESSAGE_IDS, RATES_HZ, encode_frame
 from firmware_protocol.messages import MotorCommand, TrackSpeeds
-from harness.testbench import ROOT, Bench, realtime_process, truth_errors
+from harness.testbench import ROOT, Bench, realtime_process
 from tests.guest.conftest import (
+    CAN0,
     GUEST_RATE_HZ,
     STARTUP_S,
+    crawler_bench,
+    crawler_pose,
     guest_bridge_toml,
     ip,
+    phase,
+    placed_errors,
     socketcan_env,
 )
 from vtrack.paths import figure_eight
@@ -51,7 +57,7 @@ class Run:
     doctor_report: dict
     frames_before: dict
     frames_after: dict
-    capture: list[can.Message]  # candump -L vcan0 of the whole run
+    capture: list[can.Message]  # candump -L can0 of the whole run
     can_log: list[can.Message]  # the service's --can-log (candump format)
     bad_crc: can.Message
 
@@ -64,10 +70,10 @@ def _doctor(env: dict[str, str], json_path: Path,
 
 
 def _threads(bench: Bench, path: Path) -> None:
-    """Each thread of the simulator and the service with its policy, priority and CPU share (ps), kept
-    with the run's artefacts: what starved whom in an emulated guest."""
-    pids = [str(p.pid) for p in (bench.sim, bench.bridge) if p is not None]
-    ps = ["ps", "-L", "-o", "pid,tid,cls,rtprio,pcpu,time,comm", "-p", ",".join(pids)]
+    """Each thread of the service with its policy, priority and CPU share (ps), kept with the run's
+    artefacts: what starved what in an emulated guest."""
+    assert bench.bridge is not None
+    ps = ["ps", "-L", "-o", "pid,tid,cls,rtprio,pcpu,time,comm", "-p", str(bench.bridge.pid)]
     path.write_text(subprocess.run(ps, capture_output=True, text=True).stdout)
 
 
@@ -82,35 +88,38 @@ def _bad_crc_frame() -> can.Message:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
     workdir = tmp_path_factory.mktemp("socketcan")
-    subprocess.run(["ip", "link", "delete", "vcan0"], capture_output=True, check=False)
-    ip("link", "add", "dev", "vcan0", "type", "vcan")
-    ip("link", "set", "vcan0", "up")
     capture_path, log_path = workdir / "candump.log", workdir / "can-log.log"
     config = workdir / "bridge.toml"
     config.write_text(guest_bridge_toml())
-    candump = subprocess.Popen(["chrt", "-f", str(CANDUMP_PRIORITY), "candump", "-L", "vcan0"],
+    candump = subprocess.Popen(["chrt", "-f", str(CANDUMP_PRIORITY), "candump", "-L", CAN0],
                                stdout=open(capture_path, "w"), stderr=subprocess.STDOUT)  # noqa: SIM115
     trajectory = figure_eight(1.5, 0.3)
     bad = _bad_crc_frame()
     try:
-        with Bench(workdir, bridge_args=["--config", str(config), "--rate", str(GUEST_RATE_HZ),
-                                         "--can-log", str(log_path)], startup_s=STARTUP_S) as bench:
-            bench.env.update(socketcan_env("vcan0"))
-            bench.start_sim()
+        with crawler_bench(workdir, ["--config", str(config), "--rate", str(GUEST_RATE_HZ),
+                                     "--can-log", str(log_path)]) as bench:
+            bench.env.update(socketcan_env(CAN0))
+            started = time.monotonic()
             bench.start_bridge()
             bench.wait_ready(STARTUP_S)
+            phase("the service ready", started)
             _threads(bench, workdir / "threads-ready.txt")
-            doctor = _doctor(bench.env, workdir / "doctor.json")
             before = bench.wait_telemetry(lambda s: True, 30.0)["frames"]
             cansend = f"{bad.arbitration_id:03X}#{bytes(bad.data).hex().upper()}"
-            subprocess.run(["cansend", "vcan0", cansend], check=True)
+            subprocess.run(["cansend", CAN0, cansend], check=True)
             accepted_at = time.time()
-            reply = bench.upload(trajectory_to_payload(trajectory))
+            pose = crawler_pose(bench, accepted_at)
+            reply = bench.upload(trajectory_to_payload(trajectory) | {"frame": "vehicle"})
             assert reply["accepted"], reply
             tracking = bench.wait_status(lambda s: s["state"] == "TRACKING", 60.0, after=accepted_at)
+            phase("TRACKING", started)
             end = bench.wait_state(["FINISHED", "FAULT", "STOPPED"], trajectory.duration + 120.0)
+            phase(end["state"], started)
             after = bench.wait_telemetry(lambda s: True, 30.0)["frames"]
-            errors = truth_errors(bench.truth(), trajectory, tracking["wall"])
+            # The doctor after the run: its start (imports over 9p) delayed the service's frames by ~1 s.
+            doctor = _doctor(bench.env, workdir / "doctor.json")
+            phase(f"vtrack doctor exit {doctor.returncode}", started)
+            errors = placed_errors(bench, trajectory, pose, tracking["wall"])
             _threads(bench, workdir / "threads-end.txt")
             assert bench.bridge is not None
             bench.kill_bridge(15)  # SIGTERM: the --can-log is flushed and closed
@@ -121,11 +130,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
     yield Run(workdir, end, float(np.sqrt(np.mean(errors**2))) if errors.size else float("nan"), errors.size,
               trajectory.duration, doctor, json.loads((workdir / "doctor.json").read_text()), before, after,
               list(can.LogReader(capture_path)), list(can.LogReader(log_path)), bad)
-    subprocess.run(["ip", "link", "delete", "vcan0"], capture_output=True, check=False)
 
 
-def test_figure_eight_on_socketcan_vcan0(run: Run) -> None:
-    """The test that skipped on the host (no vcan0 there): sim and service on vcan0, FINISHED."""
+def test_figure_eight_on_socketcan_can0(run: Run) -> None:
+    """The test that skipped on the host (no SocketCAN there): the service on can0, FINISHED."""
     print(f"\nSocketCAN figure-eight at {GUEST_RATE_HZ:g} Hz in the guest: {run.end['state']}, RMS "
           f"{1e3 * run.rms_m:.1f} mm over {run.truth_rows} truth rows; loop {run.end['loop']}")
     assert run.end["state"] == "FINISHED", run.end.get("reason")
@@ -133,7 +141,7 @@ def test_figure_eight_on_socketcan_vcan0(run: Run) -> None:
     assert run.rms_m < 0.05
 
 
-def test_vtrack_doctor_on_vcan0_finds_the_crawler_healthy(run: Run) -> None:
+def test_vtrack_doctor_on_can0_finds_the_crawler_healthy(run: Run) -> None:
     print(run.doctor.stdout, run.doctor.stderr)
     assert run.doctor.returncode == 0, run.doctor.stderr
     assert run.doctor_report["problems"] == [] and run.doctor_report["crawler"]["state"] != "FAULT"
@@ -155,7 +163,8 @@ def test_candumps_capture_decodes_against_the_dbc_with_valid_counters_and_crc(ru
                       remote=msg.is_remote_frame)
     report = check.report(run.capture[-1].timestamp - run.capture[0].timestamp)
     counts = {name: m["count"] for name, m in report["messages"].items()}
-    print(f"\ncandump -L vcan0: {len(run.capture)} frames, {injected} injected bad-CRC; per message {counts}")
+    print(f"\ncandump -L {CAN0}: {len(run.capture)} frames, {injected} injected bad-CRC; per message "
+          f"{counts}")
     assert injected == 1
     assert report["unknown_ids"] == {}
     for name, m in report["messages"].items():
