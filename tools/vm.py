@@ -92,10 +92,10 @@ class Machine:
             opts += (f" -chardev socket,id=crawler,host=127.0.0.1,port={crawler_port},server=on,wait=off"
                      " -device virtio-serial-pci,id=crawlerline"
                      " -device virtconsole,chardev=crawler,name=crawler")
-        argv.append(f"--qemu-opts={opts}")
-        if root_disk is not None:
+        if root_disk is not None:  # the vehicle guest as its runs verified it (these options untried there)
             return [*argv, "--systemd", "--root-disk", str(root_disk), "--root-fstype", "ext4", "--rw",
                     "--append", VEHICLE_BOOT]
+        argv.append(f"--qemu-opts={opts}")
         return [*argv, "--exec", f"sh {shlex.quote(str(script))}"] if not interactive else argv
 
 
