@@ -54,6 +54,11 @@ def realtime_process(pid: int, priority: int = SIM_PRIORITY) -> str:
     return f"SCHED_FIFO {priority}"
 
 
+def sim_command(*args: str) -> list[str]:
+    """vtrack-sim with `args`, run by this Python from the checkout (no installed entry point needed)."""
+    return [sys.executable, "-c", "from sim.cli import main; raise SystemExit(main())", *args]
+
+
 def free_tcp_port() -> int:
     """A loopback TCP port free right now."""
     with socket.socket() as s:
@@ -164,9 +169,7 @@ class Bench:
                                 stderr=subprocess.STDOUT)
 
     def start_sim(self) -> None:
-        launcher = "from sim.cli import main; raise SystemExit(main())"
-        self.sim = self._spawn("sim", [sys.executable, "-c", launcher, *self._sim_args,
-                                       "--truth", str(self.truth_path)])
+        self.sim = self._spawn("sim", sim_command(*self._sim_args, "--truth", str(self.truth_path)))
 
     def realtime_sim(self, priority: int = SIM_PRIORITY) -> str:
         """The running simulator at real-time priority (`realtime_process`); what was done."""

@@ -42,10 +42,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run as a script: the checkout's packages
-from harness.testbench import free_tcp_port, realtime_process
-
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))  # run as a script: the checkout's packages
+from harness.testbench import free_tcp_port, realtime_process, sim_command  # noqa: E402
+
 CAN_MODULES = ("vcan", "slcan", "can-raw")
 MEMORY = "2G"
 CPUS = 2
@@ -174,11 +174,14 @@ class CrawlerLine:
                 return
         env = {**os.environ, "CAN_INTERFACE": "slcan", "CAN_CHANNEL": f"socket://127.0.0.1:{self.port}",
                "CAN_CONFIG": f'{{"bitrate": {CRAWLER_BITRATE}}}', "PYTHONPATH": str(REPO)}
-        with open(self.dir / "sim.log", "wb") as log:
-            launcher = "from sim.cli import main; raise SystemExit(main())"
-            argv = [sys.executable, "-c", launcher, "--truth", str(self.dir / "truth.csv")]
+        log_path = self.dir / "sim.log"
+        with open(log_path, "wb") as log:
+            argv = sim_command("--truth", str(self.dir / "truth.csv"))
             self.sim = subprocess.Popen(argv, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-        time.sleep(1.0)  # its threads exist once the bus is open
+        # Raised to real time once its bus is open (its threads exist then), not during its imports.
+        while b"running on" not in log_path.read_bytes() and self.sim.poll() is None:
+            if self._done.wait(0.1):
+                return
         done = realtime_process(self.sim.pid, CRAWLER_PRIORITY)
         print(f"vm: crawler stand-in on the adapter's line, {done}", file=sys.stderr)
 
@@ -299,19 +302,13 @@ def find_vng() -> Path | None:
 
 
 def _static(binary: str) -> bool:
-    """Whether an ELF executable on PATH is statically linked (no PT_INTERP program header)."""
+    """Whether an executable on PATH is statically linked, judged as virtme-ng judges its busybox
+    (file(1), which it needs too)."""
     found = shutil.which(binary)
-    if found is None:
+    if found is None or shutil.which("file") is None:
         return False
-    with open(found, "rb") as f:
-        head = f.read(64)
-        if head[:4] != b"\x7fELF" or head[4] != 2:  # 64-bit ELF only
-            return False
-        fields = ((32, 40), (54, 56), (56, 58))  # e_phoff, e_phentsize, e_phnum
-        phoff, phentsize, phnum = (int.from_bytes(head[a:b], "little") for a, b in fields)
-        f.seek(phoff)
-        table = f.read(phentsize * phnum)
-    return all(int.from_bytes(table[i:i + 4], "little") != 3 for i in range(0, len(table), phentsize))
+    kind = subprocess.run(["file", "-L", found], capture_output=True, text=True).stdout
+    return "statically linked" in kind or "static-pie linked" in kind
 
 
 def missing() -> str | None:
@@ -320,11 +317,11 @@ def missing() -> str | None:
         return f"qemu-system-x86_64 not installed (Debian: apt-get install {APT_PACKAGES})"
     if find_vng() is None:
         return "vng not installed (virtme-ng, in the dev extra: make test installs it)"
+    if shutil.which("file") is None:
+        return "file(1) not installed, virtme-ng needs it (Debian: apt-get install file)"
     if not any(_static(name) for name in ("busybox-static", "busybox.static", "busybox")):
         return ("no statically linked busybox for virtme-ng's initramfs "
                 "(Debian: apt-get install busybox-static)")
-    if shutil.which("file") is None:
-        return "file(1) not installed, virtme-ng needs it (Debian: apt-get install file)"
     kernel = _kernel_with_can()
     if isinstance(kernel, str):
         return kernel
@@ -357,6 +354,7 @@ def _prologue(share: Path) -> str:
     q = shlex.quote
     return (f"export {exports} VTRACK_VM_SHARE={q(str(share))} "
             f"VTRACK_CRAWLER_TRUTH={q(str(share / 'crawler' / 'truth.csv'))} "
+            f"VTRACK_CRAWLER_IFACE={CRAWLER_IFACE} "
             f"PATH={q(str(venv))}:/usr/sbin:/usr/bin:/sbin:/bin\n"
             f"cd {q(str(REPO))}\n"
             "ip link set lo up\n"

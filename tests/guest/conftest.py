@@ -23,19 +23,15 @@ from vtrack.trajectory import Trajectory
 if os.environ.get("VTRACK_IN_GUEST") != "1":
     pytest.skip("guest tests run inside the VM (tests/test_vm.py boots it)", allow_module_level=True)
 
-CAN0 = "can0"  # the crawler's adapter (tools/vm.py CRAWLER_IFACE)
+CAN0 = os.environ["VTRACK_CRAWLER_IFACE"]  # the crawler's adapter (tools/vm.py CRAWLER_IFACE)
 
-# The control rate of the service in the guest (see docs/bridge.md, "On a vehicle computer"): at the
-# DBC's 100 Hz a cycle took 3-18 ms of CPU under TCG (host load 0.4-3.8) and the loop overran 23-57 %
-# of its cycles; at 25 Hz alone it overran 1 in ~350. (Beside the crawler stand-in it still overruns:
-# the loop's cost is per frame decoded, and the stand-in runs behind real time; both measured there.)
-# A vehicle computer must hold the DBC's cycle (the host tests run the loop at it).
+# The control rate of the service in the guest (see docs/bridge.md, "On a vehicle computer"): under TCG
+# the loop costs ~1 ms per cycle and ~53 us per received frame times 12; at 25 Hz beside pytest, candump
+# and a doctor it overran 51-130 times per 10 s, at 10 Hz 14 times in 3 min. A vehicle computer must
+# hold the DBC's cycle (the host tests run the loop at it).
 GUEST_RATE_HZ = 10.0
-# How long the processes may take to come up: alone in the guest the service took 4 min 21 s from its
-# start to zenoh (host load 13); beside the simulator's start, more than 400 s. Bench.wait_ready then
-# raises the crawler stand-in to SCHED_FIFO 70 (harness.testbench.SIM_PRIORITY), above the service's
-# loop (50) and threads (40), as its own microcontroller would be; not before, as at real-time
-# priority its minutes of imports starved the service's.
+# How long the service may take to come up (zenoh reachable): 39-100 s from pytest's start measured
+# in the guest with the crawler outside it; 4-7 min on a loaded host in earlier runs.
 STARTUP_S = 900.0
 
 
