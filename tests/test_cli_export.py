@@ -266,8 +266,10 @@ def test_frames_from_before_the_vehicle_clock_are_left_out_with_a_warning(
             writer.on_message_received(can.Message(timestamp=t, arbitration_id=first.arbitration_id,
                                                    data=first.data, is_extended_id=first.is_extended_id))
     read = read_can_log(wall, offset)
-    (first_ns, _), (later_ns, _) = read.frames  # the .log's microseconds and the offset's float rounding
-    assert first_ns == 0 and abs(later_ns - 500_000_000) <= ROUNDING_NS
+    # The .log keeps microseconds: 0.2 us before the start is written as the start's microsecond,
+    # which lies up to 0.5 us either side of it (before: placed at 0; after: where it lies).
+    (first_ns, _), (later_ns, _) = read.frames
+    assert 0 <= first_ns <= ROUNDING_NS and abs(later_ns - 500_000_000) <= ROUNDING_NS
     assert read.warnings == [f"--can-log {wall}: 1 frames from before the vehicle clock started left out"]
 
 
