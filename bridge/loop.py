@@ -256,8 +256,8 @@ class ControlLoop:
         self._watch_bus(now)
         self._check_faults(now, estimate)
         source = self.strategy.source
-        # Only the plan model uses the plan and the velocities' covariance (Eq. 6's): off by default,
-        # and then neither is worked out in the cycle.
+        # Only the plan model uses the plan and the velocities' covariance (Eq. 6's): without it (the
+        # paper's predictor alone, plan_model false) neither is worked out in the cycle.
         planned = isinstance(source, PredictedParameters) and source.predictor.config.plan_model
         motion = Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega, estimate.v_l, estimate.v_r,
                         estimate.velocity_covariance() if planned else None)

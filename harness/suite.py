@@ -118,14 +118,15 @@ def run_suite(args: argparse.Namespace, controllers: list[str]) -> int:
 
 
 def predictor_changes(items: Sequence[str] | None) -> tuple[tuple[str, Any], ...]:
-    """--predictor FIELD=VALUE items as (field, value) pairs (values are JSON: numbers, true, false),
-    checked by building the configuration."""
+    """--predictor FIELD=VALUE items as (field, value) pairs (values are JSON: numbers, true, false;
+    a text field's value as it stands), checked by building the configuration."""
     from harness.benchrun import predictor_config
     from vtrack.errors import VtrackError
     from vtrack.prediction import PredictorConfig
     from vtrack.vehicle import DEFAULT_VEHICLE
 
-    valid = [f.name for f in dataclasses.fields(PredictorConfig)]
+    fields = {f.name: f for f in dataclasses.fields(PredictorConfig)}
+    valid = list(fields)
     changes = []
     for item in items or ():
         name, sep, text = item.partition("=")
@@ -136,7 +137,7 @@ def predictor_changes(items: Sequence[str] | None) -> tuple[tuple[str, Any], ...
                 EXIT_REFUSED,
             )
         try:
-            value = json.loads(text)
+            value = text if fields[name].type in (str, "str") else json.loads(text)
         except json.JSONDecodeError:
             raise CliError(
                 f"--predictor {name}: {text!r} is not a number, true or false", EXIT_REFUSED

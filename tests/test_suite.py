@@ -17,6 +17,7 @@ from harness.benchrun import RunSpec, run_one
 from harness.conditions import FACTORS, SERVICE_POSE_LATENCY_S, Condition, design_balance, robust_design
 from harness.suite import (
     condition_markdown,
+    predictor_changes,
     suite_conditions,
     suite_markdown,
     suite_targets,
@@ -140,10 +141,17 @@ def _run_main(argv: list[str]) -> tuple[int, str, str]:
     (["--suite", "robust", "--max-conditions", "0"], "--max-conditions must be >= 1"),
     (["--suite", "robust", "--predictor", "horizon=3"], "valid fields: order, forgetting, horizon_steps"),
     (["--suite", "robust", "--predictor", "horizon_steps=-1"], "horizon_steps must be an integer >= 0"),
+    (["--suite", "robust", "--predictor", "plan_regressor=wheels"],
+     "plan_regressor must be one of path, belts"),
 ])
 def test_bad_suite_arguments_are_refused_with_the_valid_ones(argv: list[str], message: str) -> None:
     code, _, err = _run_main(["bench", *argv])
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_predictor_changes_take_numbers_and_flags_as_json_and_text_as_it_stands() -> None:
+    assert predictor_changes(["plan_prior_std=0.02", "plan_model=true", "plan_regressor=belts"]) == (
+        ("plan_prior_std", 0.02), ("plan_model", True), ("plan_regressor", "belts"))
 
 
 def test_a_tiny_suite_runs_and_writes_the_bench_schema_with_conditions(tmp_path) -> None:

@@ -11,7 +11,15 @@ import pytest
 from vtrack import paths
 from vtrack.errors import VtrackError
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
-from vtrack.plan_model import KNOTS, PlanModel, PlanPoint, curvature_of, plan_point
+from vtrack.plan_model import (
+    BELT_KNOTS,
+    KNOTS,
+    PlanModel,
+    PlanPoint,
+    belt_curvature,
+    curvature_of,
+    plan_point,
+)
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.strategies import RadiusTable
 
@@ -140,7 +148,8 @@ def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:
 
 def test_the_predictor_gives_the_coming_turns_parameters_before_the_turn() -> None:
     """Driving straight, then a corner: with the plan the parameters of the corner are there at its start."""
-    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5), plan_model=True)
+    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5), plan_model=True,
+                             plan_regressor="path", plan_combine="residual", plan_tread=False)
     predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE))
     rng = np.random.default_rng(5)
     corner = true_robot(3.0)
@@ -159,3 +168,88 @@ def test_the_predictor_gives_the_coming_turns_parameters_before_the_turn() -> No
                 assert robot.x == pytest.approx(corner.x, abs=0.005)
     std = predictor.std
     assert std is not None and all(0.0 < s < 0.05 for s in std)
+
+
+def test_belt_curvature_is_the_radius_tables_coordinate_and_bounded_for_a_spin() -> None:
+    assert belt_curvature(0.3, 0.3, GAUGE) == 0.0
+    # belts 0.35 and 0.25 m/s at B 0.25 m turn on R = B (v_r + v_l) / (2 (v_r - v_l)) = 0.75 m
+    assert belt_curvature(0.35, 0.25, GAUGE) == pytest.approx(1.0 / 0.75)
+    assert belt_curvature(0.25, 0.35, GAUGE) == pytest.approx(-1.0 / 0.75)
+    assert belt_curvature(0.2, -0.2, GAUGE) == BELT_KNOTS[-1]  # a spin: the last knot, signed as the turn
+    assert belt_curvature(-0.2, 0.2, GAUGE) == -BELT_KNOTS[-1]
+    assert belt_curvature(0.0, 0.0, GAUGE) == 0.0
+
+
+def test_the_belts_regressor_learns_and_predicts_at_the_commanded_belts() -> None:
+    """plan_regressor belts: seeded by the radius table at the belts' curvature, the turn's robot is there
+    when the plan asks for the turn (kappa_b = kappa T' / B of Eq. 18's belts)."""
+    table = RadiusTable.from_rows([(0.5, "ccw", VirtualRobot(0.03, -0.01, 0.4)),
+                                   (0.5, "cw", VirtualRobot(0.03, 0.01, 0.4))])
+    config = PredictorConfig(x_bound=0.2, y_bound=0.25, tread_bounds=(0.15, 1.5), plan_model=True,
+                             plan_regressor="belts", plan_combine="residual", plan_tread=True)
+    predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE), seed=table.at, gauge=GAUGE)
+    # the path's 1.25 1/m at T' 0.4 asks the belts for 1.25 0.4 / 0.25 = 2 1/m: the table's 0.5 m radius
+    predictor.set_plan(PlanPoint(0.0, 1.25, 0.3))
+    robot = predictor.update(Motion(0.0, 0.3, 0.0, 0.0, 0.3, 0.3, (4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-6)))
+    assert robot.x == pytest.approx(0.03, abs=0.002) and robot.tread == pytest.approx(0.4, abs=0.02)
+    with pytest.raises(VtrackError, match="plan_regressor must be one of path, belts, got 'wheels'"):
+        PredictorConfig(plan_regressor="wheels")
+    with pytest.raises(VtrackError, match="plan_combine must be one of fusion, residual, alone, got 'sum'"):
+        PredictorConfig(plan_combine="sum")
+
+
+def _alternating_corners(config: PredictorConfig) -> tuple[VirtualRobot, SphereArPredictor]:
+    """Straights between corners at curvature 1 and 3 in turn (their robots set by the belts' curvature);
+    returns the prediction when the sixth corner's (3) plan has arrived, its motion not yet."""
+    predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE), gauge=GAUGE)
+    rng = np.random.default_rng(6)
+    for lap in range(6):
+        kappa = 3.0 if lap % 2 else 1.0
+        for k in range(300):
+            turning = k >= 100
+            predictor.set_plan(PlanPoint(kappa if turning else 0.0, kappa if k >= 95 else 0.0, 0.3))
+            omega = 0.3 * kappa if turning else 0.0
+            robot = true_robot(kappa) if turning else VirtualRobot(0.0, 0.0, GAUGE)
+            v_ox, v_oy, _, v_r, v_l = turning_sample(robot, 0.3, omega, rng, 0.002)
+            robot = predictor.update(Motion(0.01 * (300 * lap + k), v_ox, v_oy, omega, v_l, v_r,
+                                            (4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-6)))
+            if lap == 5 and k == 99:
+                return robot, predictor
+    raise AssertionError("unreachable")
+
+
+def test_plan_fusion_leads_with_the_model_where_it_explains_the_motion() -> None:
+    """Fused with the paper's predictor, the plan model on the belts' curvature gives the coming corner's
+    robot when the plan asks for it, where the paper's alone still holds the last corner's."""
+    bounds = {"x_bound": 0.2, "y_bound": 0.25, "tread_bounds": (0.15, 1.5)}
+    corner = true_robot(3.0)
+    paper, _ = _alternating_corners(PredictorConfig(**bounds, plan_model=False))
+    assert abs(paper.x - corner.x) > 0.015 and abs(paper.tread - corner.tread) > 0.04
+    fused, predictor = _alternating_corners(PredictorConfig(
+        **bounds, plan_model=True, plan_regressor="belts", plan_combine="fusion", plan_tread=True))
+    assert fused.x == pytest.approx(corner.x, abs=0.005)
+    assert fused.tread == pytest.approx(corner.tread, abs=0.01)
+    std = predictor.std
+    assert std is not None and all(0.0 < s < 0.05 for s in std)
+
+
+def test_a_new_ground_reopens_the_fit_so_it_relearns_at_once_and_its_std_says_so() -> None:
+    """After 10 s on one ground the fit is certain; a ground it has not learnt (x_o' 3 -> 8 cm) reopens
+    its covariance within a few samples: the std widens, and the model is on the new ground within 0.3 s
+    where forgetting alone (window 5 s) would take seconds."""
+    rng = np.random.default_rng(9)
+    model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.998, prior_std=0.05)
+    var = 0.002**2 / 0.9**2
+
+    def drive(robot: VirtualRobot, n: int) -> None:
+        for _ in range(n):
+            v_ox, v_oy, omega, v_r, v_l = turning_sample(robot, 0.3, 0.9, rng, 0.002)
+            model.update(3.0, omega, -v_oy, v_ox - 0.5 * (v_r + v_l), v_r - v_l, (var, var, var))
+
+    drive(VirtualRobot(0.03, 0.0, 0.4), 1000)
+    settled = model.std(3.0)[0]
+    drive(VirtualRobot(0.08, 0.0, 0.5), 5)
+    assert model.std(3.0)[0] > 5.0 * settled
+    drive(VirtualRobot(0.08, 0.0, 0.5), 25)
+    x, _, tread = model.at(3.0)
+    assert x == pytest.approx(0.08, abs=3e-3) and tread == pytest.approx(0.5, abs=5e-3)

@@ -25,6 +25,7 @@ from harness.bench import default_workers
 from harness.benchreport import targets_markdown
 from harness.suite import (
     failed,
+    predictor_changes,
     run_conditions,
     select_conditions,
     suite_markdown,
@@ -36,8 +37,14 @@ REFERENCES = ["naive", "ekf-icr", "oracle"]
 FIXED_NOISE_NO_MEMORY = (("noise_scale_max", 1.0), ("restart_std", math.inf), ("level_per_direction", False))
 """The level filter of 15 Dec: its configured noise, restarted at the first sample after each pause."""
 Changes = tuple[tuple[str, object], ...]
-PLAN: Changes = (("plan_model", True),)
-"""The plan model of issue 22 (off by default), which the rows after the default measure."""
+"""PredictorConfig (field, value) changes; a later change of a field replaces an earlier one."""
+PAPER: Changes = (("plan_model", False),)
+"""The paper's predictor alone, without issue 22's plan model: what rows 0-17 measure (its default in 6)."""
+PLAN: Changes = (("plan_model", True), ("plan_regressor", "path"), ("plan_combine", "residual"),
+                 ("plan_tread", False))
+"""Issue 22's first plan model: on the path's curvature, the sphere-AR models on its residual, the centre."""
+BELTS: Changes = (*PLAN, ("plan_regressor", "belts"))
+"""The plan model on the belts' curvature (the radius table's coordinate) instead of the path's."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
     (
         "paper structure as before (raw samples into the AR models, horizon 3)",
@@ -54,7 +61,7 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
     ),
     ("+ learnt noise", (("restart_std", math.inf), ("level_per_direction", False))),
     ("+ the level kept through pauses (restart_std 0.03 rad)", (("level_per_direction", False),)),
-    ("+ one level per turning direction (the default)", ()),
+    ("+ one level per turning direction (the paper's predictor's default)", ()),
     ("default without the gate", (("gate_sigma", 0.0),)),
     ("default, horizon 5: one period + the drives' ~40 ms response", (("horizon_steps", 5),)),
     ("default + calibrated prior (the [fixed] robot of the crawler's config)", (("calibrated_prior", True),)),
@@ -68,9 +75,9 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
     ("default, forgetting 0.995 instead of 0.99", (("forgetting", 0.995),)),
 ]
 VARIANTS: list[tuple[str, Changes]] = [
-    *BEFORE_PLAN,
+    *((label, (*PAPER, *changes)) for label, changes in BEFORE_PLAN),
     ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)",
-     (*PLAN, ("plan_residual", False))),
+     (*PLAN, ("plan_combine", "alone"))),
     ("+ the plan model, the sphere-AR models on its residual, T' included (plan_tread true)",
      (*PLAN, ("plan_tread", True))),
     ("plan model, samples weighed by level_noise / |w| instead of Eq. 6's covariance",
@@ -81,6 +88,17 @@ VARIANTS: list[tuple[str, Changes]] = [
     ("plan model, plan_forgetting 0.995", (*PLAN, ("plan_forgetting", 0.995))),
     ("plan model, plan_forgetting 0.9995", (*PLAN, ("plan_forgetting", 0.9995))),
     ("+ the plan model for the centre only, T' from its AR model (plan_model true)", PLAN),
+    ("plan model on the belts' curvature, centre only (plan_regressor belts)", BELTS),
+    ("plan model on the belts' curvature, T' included", (*BELTS, ("plan_tread", True))),
+    ("plan model on the belts' curvature, T' included, plan_lead_s 0.05",
+     (*BELTS, ("plan_tread", True), ("plan_lead_s", 0.05))),
+    ("plan model on the belts' curvature alone (no sphere-AR)", (*BELTS, ("plan_combine", "alone"))),
+    ("plan model on the belts' curvature alone, plan_forgetting 0.9995",
+     (*BELTS, ("plan_combine", "alone"), ("plan_forgetting", 0.9995))),
+    ("+ the plan model on the belts' curvature fused with the paper's prediction, T' included (the default)",
+     ()),
+    ("the default, the centre only (plan_tread false)", (("plan_tread", False),)),
+    ("the default on the path's curvature (plan_regressor path)", (("plan_regressor", "path"),)),
 ]
 
 
@@ -94,6 +112,8 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=default_workers())
     parser.add_argument("--only", type=int, nargs="+", help="variant indices to run (default all)")
+    parser.add_argument("--predictor", nargs="+", metavar="FIELD=VALUE",
+                        help="run one variant of these PredictorConfig changes instead of the list's")
     parser.add_argument("--json", type=Path, help="write every variant's summary")
     parser.add_argument("--reference", type=Path, help="take the reference runs from this suite JSON")
     parser.add_argument("--tables", action="store_true",
@@ -109,8 +129,10 @@ def main() -> int:
     else:
         reference, _ = run_conditions(conditions, REFERENCES, args.seeds, args.workers, None)
     rows, out = [], {}
-    for i, (label, changes) in enumerate(VARIANTS):
-        if args.only and i not in args.only:
+    variants = VARIANTS if args.predictor is None else [(" ".join(args.predictor),
+                                                         predictor_changes(args.predictor))]
+    for i, (label, changes) in enumerate(variants):
+        if args.only and args.predictor is None and i not in args.only:
             continue
         records, _ = run_conditions(conditions, ["predicted"], args.seeds, args.workers, None, changes)
         table = summarise_suite([*reference, *records], ["predicted", *REFERENCES])

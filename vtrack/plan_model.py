@@ -7,19 +7,22 @@ coming cycles from the desired trajectory (paper Eqs. 8-10), so a model p(kappa)
 parameters of the turn it is about to drive, where a series model in time only lags the change.
 
 The model: per turning direction, x_o', y_o' and T' piecewise linear in |kappa| over fixed knots
-(`KNOTS`, a radius table learnt online). It is fitted on paper Eq. 6 in its linear form,
+(`KNOTS` of the path's curvature, or `BELT_KNOTS` of the belts', the calibration's radius-table
+coordinate: a radius table learnt online). It is fitted on paper Eq. 6 in its linear form,
 h = omega (x_o', y_o', 1) and v_r - v_l = T' omega (Eq. 19's numerators), so the regressor omega phi(kappa)
 is shared by the three outputs and the fit is one weighted recursive least squares with a forgetting
 factor and one covariance. Unbiased as Seegmiller, Rogers-Marcovitz and Kelly's online identification of
-slip models keeps it (IPEM): the regressor is what is commanded (the plan's curvature, noise free), not a
-noisy measurement (errors in variables bias a least-squares fit towards zero), and the noisy velocities
-enter only as the outputs, never divided by the noisy omega (the ratio of Eq. 6 is biased where omega is
-small; its linear form is not, and weighs each sample by its information omega^2 / r).
+slip models keeps it (IPEM): the regressor is what is commanded (the plan's curvature, noise free; the
+belts', from the encoders, nearly so), not a noisy measurement (errors in variables bias a least-squares
+fit towards zero), and the noisy velocities enter only as the outputs, never divided by the noisy omega
+(the ratio of Eq. 6 is biased where omega is small; its linear form is not, and weighs each sample by
+its information omega^2 / r).
 
 Forgetting with a bounded covariance: a knot that is not excited keeps its variance at most the prior's
-(plain exponential forgetting would wind it up without bound).
+(plain exponential forgetting would wind it up without bound). A ground the fit has not learnt shows in
+its innovations, and reopens its covariance (CHI2_REOPEN) so it relearns at once.
 
-Plain Python floats: n is 7, and this runs once per control cycle.
+Plain Python floats: n is 7 or 8, and this runs once per control cycle.
 """
 
 from __future__ import annotations
@@ -34,9 +37,19 @@ from vtrack.kinematics import VirtualRobot
 from vtrack.trajectory import Trajectory
 
 KNOTS: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0)
-"""|curvature| knots of the model (1/m): straight to the 0.2 m radius the trajectory generators allow."""
+"""|path curvature| knots of the model (1/m): straight to the 0.2 m radius the trajectory generators allow."""
+BELT_KNOTS: tuple[float, ...] = (0.0, 1.0, 2.0, 3.5, 5.0, 7.0, 10.0, 15.0)
+"""|belt curvature| knots (1/m): the 0.2 m radius at a tread of up to 3 gauges (kappa_b = kappa T' / B)."""
 Seed = VirtualRobot | Callable[[float], VirtualRobot]
 """A plan model's seed: one robot for every curvature, or the robot at a signed curvature (a radius table)."""
+CHI2_ALPHA = (0.01, 0.1)
+"""Weights of a sample in the two running means of each output's normalised squared innovation: the long
+one (~100 samples) scales the std (how well the noise model explains the measurements), the recent one
+(~10, the level filters' LAG_WINDOW) tells a ground the model has not learnt within 0.1 s at 100 Hz."""
+CHI2_REOPEN = 9.0
+"""The recent mean, in units of the long one (3 sigma, persistently), above which the fit is taken to
+describe another ground: its covariance reopens to the prior (the knots' values kept), so it relearns as
+fast as it first learnt, and its std says so meanwhile (covariance resetting in RLS)."""
 MIN_SPEED = 0.02
 """Desired speed (m/s) below which the plan asks for no curvature (the start and end ramps' v_min)."""
 
@@ -69,20 +82,33 @@ def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float) 
     return PlanPoint(curvature_of(trajectory.sample_tuple(t - delay_s)), curvature_of(ahead), ahead[4])
 
 
-def _hat(kappa: float) -> tuple[int, float]:
+def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
+    """kappa_b = 2 (v_r - v_l) / (B (v_r + v_l)) (1/m): the curvature the belts would drive without slip,
+    the calibration's radius-table coordinate; signed as the turn, +-BELT_KNOTS[-1] for a spin, 0 with equal
+    belts (straight, or at standstill)."""
+    dv, total = v_r - v_l, v_r + v_l
+    limit = BELT_KNOTS[-1]
+    if dv == 0.0:
+        return 0.0
+    if abs(2.0 * dv) >= limit * gauge * abs(total):
+        return math.copysign(limit, dv * total) if total != 0.0 else math.copysign(limit, dv)
+    return 2.0 * dv / (gauge * total)
+
+
+def _hat(knots: tuple[float, ...], kappa: float) -> tuple[int, float]:
     """(i, f): |kappa| lies between knots i and i + 1 at fraction f (held beyond the last)."""
     k = abs(kappa)
-    if k >= KNOTS[-1]:
-        return len(KNOTS) - 2, 1.0
-    i = bisect.bisect_right(KNOTS, k) - 1
-    return i, (k - KNOTS[i]) / (KNOTS[i + 1] - KNOTS[i])
+    if k >= knots[-1]:
+        return len(knots) - 2, 1.0
+    i = bisect.bisect_right(knots, k) - 1
+    return i, (k - knots[i]) / (knots[i + 1] - knots[i])
 
 
 class _DirectionFit:
     """One turning direction's fit: theta[j] = (x_o', y_o', T') at knot j, covariance P over the knots."""
 
     def __init__(self, robots: list[VirtualRobot], prior_variance: float) -> None:
-        n = len(KNOTS)
+        n = len(robots)
         self.theta = [[r.x, r.y, r.tread] for r in robots]
         self.P = [[prior_variance if i == j else 0.0 for j in range(n)] for i in range(n)]
         self.p0 = prior_variance
@@ -92,23 +118,28 @@ class _DirectionFit:
         g = 1.0 - f
         return (g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2])
 
+    def reopen(self) -> None:
+        """Back to the prior's covariance, keeping the knots' values (covariance resetting in RLS)."""
+        n = len(self.theta)
+        self.P = [[self.p0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+
     def variance(self, i: int, f: float) -> float:
         """phi^T P phi at (i, f): the variance of the model's value there, in units of the noise's."""
         g, P = 1.0 - f, self.P
         return g * g * P[i][i] + 2.0 * g * f * P[i][i + 1] + f * f * P[i + 1][i + 1]
 
     def update(self, i: int, f: float, omega: float, outputs: tuple[float, float, float], r: float,
-               forgetting: float) -> float:
+               forgetting: float) -> tuple[float, float, float]:
         """One weighted RLS step with regressor omega phi (nonzero at knots i, i + 1); returns the
-        normalised squared innovation of x_o' (for the noise estimate)."""
+        squared innovations of x_o', y_o', T' in units of the noise r (for the noise estimate)."""
         # Explicit loops over the upper triangle: for n = 7 they beat numpy's per-call overhead.
-        P, theta, n = self.P, self.theta, len(KNOTS)
+        P, theta, n = self.P, self.theta, len(self.theta)
         a_i, a_j = omega * (1.0 - f), omega * f
         j = i + 1
         Pa = [row[i] * a_i + row[j] * a_j for row in P]
         s = r + a_i * Pa[i] + a_j * Pa[j]
         if not (s > 0.0 and math.isfinite(s)):
-            return 0.0
+            return (0.0, 0.0, 0.0)
         ti, tj = theta[i], theta[j]
         e0 = (outputs[0] - (a_i * ti[0] + a_j * tj[0])) / s
         e1 = (outputs[1] - (a_i * ti[1] + a_j * tj[1])) / s
@@ -131,7 +162,7 @@ class _DirectionFit:
                 for m in range(n):
                     P[k][m] *= d
                     P[m][k] *= d
-        return e0 * e0 * s
+        return (e0 * e0 * s, e1 * e1 * s, e2 * e2 * s)
 
 
 class PlanModel:
@@ -140,14 +171,17 @@ class PlanModel:
     `initial(kappa)` seeds the knots (the calibrated profile's radius table, or a constant robot);
     `prior_std` (m) is the seed's standard deviation at each knot; `forgetting` in (0, 1] weighs a sample
     n cycles old by forgetting**n. Samples are fed with their noise variance r of h's components (m/s)^2.
+    `knots`: the |curvature| knots, of the path (KNOTS) or of the belts (BELT_KNOTS).
     """
 
-    def __init__(self, initial: Seed, *, forgetting: float, prior_std: float) -> None:
+    def __init__(self, initial: Seed, *, forgetting: float, prior_std: float,
+                 knots: tuple[float, ...] = KNOTS) -> None:
         if not (0.0 < forgetting <= 1.0):
             raise VtrackError(f"plan model forgetting must lie in (0, 1], got {forgetting!r}")
         if not (math.isfinite(prior_std) and prior_std > 0.0):
             raise VtrackError(f"plan model prior_std must be finite and > 0, got {prior_std!r}")
         self._seed = initial
+        self._knots = knots
         self._forgetting = forgetting
         self._p0 = prior_std * prior_std
         self.reset()
@@ -155,21 +189,25 @@ class PlanModel:
     def reset(self) -> None:
         seed = self._seed
         def robots(d: int) -> list[VirtualRobot]:
-            return [seed if isinstance(seed, VirtualRobot) else seed(d * k) for k in KNOTS]
+            return [seed if isinstance(seed, VirtualRobot) else seed(d * k) for k in self._knots]
 
         self._fits = {d: _DirectionFit(robots(d), self._p0) for d in (1, -1)}
         self._scale = [1.0, 1.0, 1.0]  # variance of y_o', T' noise relative to x_o''s (learnt)
-        self._chi2 = 1.0  # mean normalised squared innovation (the noise model's correctness)
+        # long and recent mean normalised squared innovation of each output (CHI2_ALPHA): whether the noise
+        # model, and the model's form, explain the measurements (> 1: they do not, the std grows)
+        self._chi2 = [1.0, 1.0, 1.0]
+        self._recent = [1.0, 1.0, 1.0]
 
     def at(self, kappa: float) -> tuple[float, float, float]:
         """The modelled virtual robot (x_o', y_o', T') at curvature kappa (1/m, counter-clockwise +)."""
-        return self._fits[1 if kappa >= 0.0 else -1].at(*_hat(kappa))
+        return self._fits[1 if kappa >= 0.0 else -1].at(*_hat(self._knots, kappa))
 
     def std(self, kappa: float) -> tuple[float, float, float]:
         """Standard deviations (m) of the modelled x_o', y_o', T' at kappa (the fit's covariance, scaled
         by how well the noise model explains the innovations)."""
-        v = self._fits[1 if kappa >= 0.0 else -1].variance(*_hat(kappa)) * max(self._chi2, 1.0)
-        return (math.sqrt(v * self._scale[0]), math.sqrt(v * self._scale[1]), math.sqrt(v * self._scale[2]))
+        v = self._fits[1 if kappa >= 0.0 else -1].variance(*_hat(self._knots, kappa))
+        sx, sy, st = (math.sqrt(v * s * max(c, 1.0)) for s, c in zip(self._scale, self._chi2, strict=True))
+        return sx, sy, st
 
     def update(self, kappa: float, omega: float, h_x: float, h_y: float, dv: float,
                variances: tuple[float, float, float]) -> None:
@@ -180,10 +218,19 @@ class PlanModel:
         if not (var_x > 0.0 and math.isfinite(var_x)):
             return
         r = omega * omega * var_x
-        chi2 = self._fits[1 if kappa >= 0.0 else -1].update(*_hat(kappa), omega, (h_x, h_y, dv), r,
-                                                            self._forgetting)
-        alpha = 0.01
-        self._chi2 += alpha * (min(chi2, 25.0) - self._chi2)
+        fit = self._fits[1 if kappa >= 0.0 else -1]
+        chi2 = fit.update(*_hat(self._knots, kappa), omega, (h_x, h_y, dv), r, self._forgetting)
         for m in (1, 2):
-            self._scale[m] += alpha * (variances[m] / var_x - self._scale[m])
+            self._scale[m] += 0.01 * (variances[m] / var_x - self._scale[m])
+        slow, fast = CHI2_ALPHA
+        reopen = False
+        for m in range(3):
+            z = chi2[m] / self._scale[m]
+            relative = min(z / max(self._chi2[m], 1.0), 25.0)  # against the long mean: the noise's own level
+            self._chi2[m] += slow * (min(z, 25.0) - self._chi2[m])
+            self._recent[m] += fast * (relative - self._recent[m])
+            reopen = reopen or self._recent[m] > CHI2_REOPEN
+        if reopen:
+            fit.reopen()
+            self._recent = [1.0, 1.0, 1.0]
 

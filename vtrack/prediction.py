@@ -25,24 +25,30 @@ the simulator (square scenario, packed dirt, 0.2 m corners at 0.4 m/s) feeding t
 0.98 cm (3.4 cm max) against 0.63 cm holding them (oracle 0.60 cm) with the current yaw-acceleration
 limited ones (seeds 0-4); holding them tracks the oracle.
 
-The plan model (plan_model, issue 22; off by default, docs/benchmark.md): a model of the parameters as a
-function of the desired trajectory's curvature (vtrack.plan_model), learnt online from Eq. 6's linear
-form; the sphere-AR series are then the residuals about it, and the output is the model at the plan's
-coming curvature plus the predicted residual (an ARX form), recomputed every cycle.
+The plan model (plan_model, issue 22, docs/benchmark.md): a model of the parameters as a function of the
+belts' curvature (or the desired trajectory's, plan_regressor), learnt online from Eq. 6's linear form
+(vtrack.plan_model). By default (plan_combine "fusion") the paper's predictor runs as without it and each
+parameter is the two's inverse-variance mean, with the model taken at the curvature the coming command
+asks for, recomputed every cycle, so a corner's parameters are there when the plan asks for the corner.
+The first draft's ARX form (the sphere-AR series as the residuals about the model) stays as "residual".
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from vtrack.ar import IntegratedAR
 from vtrack.covariance_matching import matched_noise_scale
 from vtrack.errors import VtrackError, require_positive
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
-from vtrack.plan_model import MIN_SPEED, PlanModel, PlanPoint, Seed
+from vtrack.plan_model import BELT_KNOTS, KNOTS, MIN_SPEED, PlanModel, PlanPoint, Seed, belt_curvature
 from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
+
+PLAN_REGRESSORS = ("path", "belts")
+PLAN_COMBINES = ("fusion", "residual", "alone")
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,15 +93,23 @@ class PredictorConfig:
     level_slope_std: float = 0.0
     calibrated_prior: bool = False  # start from the configured [fixed] robot instead of the gauge robot
     # The plan model (vtrack.plan_model, issue 22): the parameters as a function of the curvature the
-    # desired trajectory asks for, learnt online; the sphere-AR models follow what it leaves. Off by
-    # default: on the robust suite it tracked worse (docs/benchmark.md, issue 22).
-    plan_model: bool = False
+    # coming command asks for, learnt online, fused with the paper's prediction (docs/benchmark.md).
+    plan_model: bool = True
     plan_forgetting: float = 0.998  # effective window 500 turning samples = 5 s at 100 Hz
     plan_prior_std: float = 0.05  # m, the seed's std at each knot (gauge robot, or the radius table)
     plan_lead_s: float = 0.0  # the controller's parameters are for the plan this far ahead (s)
     plan_delay_s: float = 0.05  # the measured motion follows the plan this late (drives, estimator) (s)
-    plan_residual: bool = True  # the sphere-AR models follow the residual (False: the plan model alone)
-    plan_tread: bool = False  # the plan model gives T' too (False: T' from its AR model alone, as before)
+    # How the plan model and the paper's predictor combine: "fusion", the paper's predictor runs as
+    # without the plan model and each parameter is the two's inverse-variance mean (the level filters'
+    # std, the plan model's at the curvature ahead), so the plan model leads where it explains the
+    # measurements and fades where it does not; "residual", the sphere-AR models follow the measurement's
+    # residual about the plan model (an ARX form); "alone", the plan model's robot alone.
+    plan_combine: str = "fusion"
+    plan_tread: bool = True  # the plan model gives T' too (False: T' from its AR model alone)
+    # What the plan model's curvature is: "path", the desired trajectory's (learnt at the plan's curvature
+    # plan_delay_s ago); "belts", the belts' (learnt at the measured belts' kappa_b, predicted at the
+    # kappa_b the coming command asks for: Eq. 18 with the predicted T'), the radius table's coordinate.
+    plan_regressor: str = "belts"
     # Weigh each sample by the estimator's covariance carried through Eq. 6 (False: level_noise / |w|)
     eq6_covariance: bool = True
     belt_noise: float = 0.002  # m/s, std of a measured belt speed (the encoders), for Eq. 6's covariance
@@ -110,6 +124,10 @@ class PredictorConfig:
         require_positive("predictor", {name: getattr(self, name) for name in (
             "min_information", "x_bound", "y_bound", "omega_min", "level_drift", "plan_prior_std",
             "belt_noise")})
+        for name, valid in (("plan_regressor", PLAN_REGRESSORS), ("plan_combine", PLAN_COMBINES)):
+            if getattr(self, name) not in valid:
+                raise VtrackError(f"predictor {name} must be one of {', '.join(valid)}, "
+                                  f"got {getattr(self, name)!r}")
         if not (0.0 < self.plan_forgetting <= 1.0):
             raise VtrackError(f"predictor plan_forgetting must lie in (0, 1], got {self.plan_forgetting!r}")
         for name in ("plan_lead_s", "plan_delay_s"):
@@ -301,14 +319,20 @@ class LevelFilter:
 class SphereArPredictor:
     """The paper's prediction of the virtual robot: sphere projection and AR models (Section 4)."""
 
-    def __init__(self, config: PredictorConfig, initial: VirtualRobot, *, seed: Seed | None = None) -> None:
-        """`seed`: the plan model's seed (a radius table by signed path curvature), else `initial`."""
+    def __init__(self, config: PredictorConfig, initial: VirtualRobot, *, seed: Seed | None = None,
+                 gauge: float | None = None) -> None:
+        """`seed`: the plan model's seed (a radius table by signed curvature of the plan_regressor's kind),
+        else `initial`; `gauge` (m): the belts' B of kappa_b (default: the initial tread)."""
         if initial.tread <= 0.0:
             raise VtrackError(f"initial virtual robot needs a tread > 0 to steer, got {initial.tread!r} m")
         self._config = config
         self._initial = initial
+        self._gauge = initial.tread if gauge is None else gauge
+        require_positive("predictor", {"gauge": self._gauge})
+        knots = BELT_KNOTS if config.plan_regressor == "belts" else KNOTS
         self._plan_model = (PlanModel(initial if seed is None else seed, forgetting=config.plan_forgetting,
-                                      prior_std=config.plan_prior_std) if config.plan_model else None)
+                                      prior_std=config.plan_prior_std, knots=knots)
+                            if config.plan_model else None)
         self._plan: PlanPoint | None = None
         self._track = SphereTrack()
         self._beta = IntegratedAR(config.order, config.forgetting)
@@ -325,6 +349,7 @@ class SphereArPredictor:
                             for m in (self._beta, self._gamma, self._phi)
                             for d in ((1, -1) if config.level_per_direction else (1,))}
         self._cos_pole = math.cos(config.pole_margin)
+        self._fusing = config.plan_model and config.plan_combine == "fusion"
         self.reset()
 
     @property
@@ -347,26 +372,28 @@ class SphereArPredictor:
         coordinates' spread carried through Eq. 21 and T' = cot(phi) to first order); None without the
         filters or before each coordinate has had a sample. The predictor's quality figure."""
         model = self._plan_model
-        if not self._levels and model is None:
-            return None
-        if self._levels:
-            sg, sb, sp = (self._levels[m, self._direction].std for m in (self._gamma, self._beta, self._phi))
-        else:
-            sg = sb = sp = 0.0
-        if not all(math.isfinite(v) for v in (sg, sb, sp)):
-            if model is None:
-                return None
-            sg = sb = sp = 0.0
-        robot = self._predicted
-        beta, gamma = self._beta_hat + self._base[0], self._gamma_hat + self._base[1]
-        cos_beta = max(abs(math.cos(beta)), 1e-3)
-        level = (sg * (1.0 + math.tan(gamma) ** 2) / cos_beta, sb * (1.0 + robot.y * robot.y),
-                 sp * (1.0 + robot.tread * robot.tread))
+        level = self._level_std(self._predicted)
         if model is None:
             return level
+        if self._fusing:
+            return self._fused_std
+        level = level or (0.0, 0.0, 0.0)
         sx, sy, st = model.std(self._kappa_ahead)
         return (math.hypot(level[0], sx), math.hypot(level[1], sy),
                 math.hypot(level[2], st) if self._config.plan_tread else level[2])
+
+    def _level_std(self, robot: VirtualRobot) -> tuple[float, float, float] | None:
+        """The level filters' std of (x_o', y_o', T') at `robot` (None without them or before each
+        coordinate has had a sample)."""
+        if not self._levels:
+            return None
+        sg, sb, sp = (self._levels[m, self._direction].std for m in (self._gamma, self._beta, self._phi))
+        if not all(math.isfinite(v) for v in (sg, sb, sp)):
+            return None
+        beta, gamma = self._beta_hat + self._base[0], self._gamma_hat + self._base[1]
+        cos_beta = max(abs(math.cos(beta)), 1e-3)
+        return (sg * (1.0 + math.tan(gamma) ** 2) / cos_beta, sb * (1.0 + robot.y * robot.y),
+                sp * (1.0 + robot.tread * robot.tread))
 
     @property
     def plan_model(self) -> PlanModel | None:
@@ -396,6 +423,7 @@ class SphereArPredictor:
         if self._plan_model is not None:
             self._plan_model.reset()
         self._plan = None
+        self._belts_history: deque[tuple[float, float]] = deque()  # (t, kappa_b) over plan_delay_s
         self._kappa_ahead = 0.0
         self._ahead = (0.0, 0.0, 0.0) if self._plan_model is None else self._plan_model.at(0.0)
         # (beta, gamma, phi) of the plan model's robot this cycle: the AR series are residuals about it
@@ -403,12 +431,14 @@ class SphereArPredictor:
         init = self._initial
         self._measured: VirtualRobot | None = None
         self._predicted = init
+        self._paper = init  # fusion: the paper's prediction, fused with the plan model's
         # Start the (beta, gamma, phi) series at the initial robot so a prediction before the first
         # informative sample reconstructs it.
         self._initial_sphere = to_lonlat(_unit((init.x, init.y, 1.0)))
         self._beta_hat, self._gamma_hat = self._initial_sphere
         self._phi_hat = math.atan2(1.0, init.tread)
-        if self._plan_model is not None:  # residuals about the model, which starts at the initial robot
+        self._fused_std: tuple[float, float, float] | None = None
+        if self._plan_model is not None and not self._fusing:  # residuals about the model
             self._beta_hat = self._gamma_hat = 0.0
             if self._config.plan_tread:
                 self._phi_hat = 0.0
@@ -449,7 +479,12 @@ class SphereArPredictor:
         if ahead is not None and (fed or ahead != self._ahead):
             # also while driving straight: the plan knows the coming turn
             self._ahead = ahead
-            if not cfg.plan_residual:
+            if self._fusing:
+                if fed:
+                    self._paper = self._robot_at(self._beta_hat, self._gamma_hat, self._phi_hat)
+                self._predicted = self._fuse(self._paper, ahead)
+                return self._predicted
+            if cfg.plan_combine == "alone":
                 self._predicted = self._bounded(*ahead)
                 return self._predicted
             base = self._coordinates(ahead)
@@ -458,6 +493,27 @@ class SphereArPredictor:
         elif fed:
             self._predicted = self._robot_at(self._beta_hat, self._gamma_hat, self._phi_hat)
         return self._predicted
+
+    def _fuse(self, paper: VirtualRobot, ahead: tuple[float, float, float]) -> VirtualRobot:
+        """plan_combine fusion: each of x_o', y_o', T' as the inverse-variance mean of the paper's prediction
+        and the plan model's robot ahead (the plan model alone before the level filters have a std); T' the
+        paper's alone unless plan_tread."""
+        model = self._plan_model
+        assert model is not None
+        model_std = model.std(self._kappa_ahead)
+        level_std = self._level_std(paper)
+        if level_std is None:
+            self._fused_std = model_std
+            return self._bounded(ahead[0], ahead[1], ahead[2] if self._config.plan_tread else paper.tread)
+        values, stds = [], []
+        fused = (True, True, self._config.plan_tread)
+        for a, sa, b, sb, fuse in zip((paper.x, paper.y, paper.tread), level_std, ahead, model_std, fused,
+                                      strict=True):
+            wa, wb = 1.0 / max(sa * sa, 1e-12), 1.0 / max(sb * sb, 1e-12) if fuse else 0.0
+            values.append((wa * a + wb * b) / (wa + wb))
+            stds.append(math.sqrt(1.0 / (wa + wb)))
+        self._fused_std = (stds[0], stds[1], stds[2])
+        return self._bounded(*values)
 
     def _robot_at(self, beta: float, gamma: float, phi: float) -> VirtualRobot:
         """The virtual robot at sphere coordinates (beta, gamma) (Eq. 21) and tread angle phi, bounded."""
@@ -486,7 +542,10 @@ class SphereArPredictor:
         assert model is not None
         cfg = self._config
         plan = self._plan
-        if plan is not None:
+        if cfg.plan_regressor == "belts":
+            now = self._belts_followed(motion)
+            ahead = now if plan is None else self._belts_ahead(plan.ahead)
+        elif plan is not None:
             now, ahead = plan.now, plan.ahead
         else:
             now = ahead = motion.omega / motion.v_ox if abs(motion.v_ox) >= MIN_SPEED else 0.0
@@ -501,9 +560,36 @@ class SphereArPredictor:
                 v = (cfg.level_noise or 0.005) ** 2 / (omega * omega)
                 variances = (v, v, v)
             model.update(now, omega, h[0], h[1], motion.v_r - motion.v_l, variances)
-            self._base = self._coordinates(model.at(now))  # the residuals' base, needed only while feeding
+            if not self._fusing:  # the residuals' base, needed only while feeding
+                self._base = self._coordinates(model.at(now))
         self._kappa_ahead = ahead
         return model.at(ahead)
+
+    def _belts_followed(self, motion: Motion) -> float:
+        """The measured belts' curvature plan_delay_s before this motion's time: the estimated motion
+        follows the belts that late (drive, estimator), as it follows the plan."""
+        history = self._belts_history
+        history.append((motion.t, belt_curvature(motion.v_r, motion.v_l, self._gauge)))
+        cutoff = motion.t - self._config.plan_delay_s
+        while len(history) > 1 and history[1][0] <= cutoff:
+            history.popleft()
+        return history[0][1]
+
+    def _belts_ahead(self, kappa: float) -> float:
+        """The belt curvature the coming command asks for at path curvature kappa: Eq. 18's belts
+        V -+ w T' / 2 give kappa_b = kappa T' / B, with T' the one predicted there (two fixed-point steps
+        with the plan model's T', one with the AR model's alone)."""
+        model = self._plan_model
+        assert model is not None
+        cfg = self._config
+        if self._fusing:  # one step with the last fused T' (the fixed point iterates over the cycles)
+            return kappa * self._predicted.tread / self._gauge
+        tread = self._predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
+        kappa_b = kappa * tread / self._gauge
+        if cfg.plan_tread:
+            tread = tread_from_angle(_coordinates(model.at(kappa_b))[2] + self._phi_hat, cfg.tread_bounds)
+            kappa_b = kappa * tread / self._gauge
+        return kappa_b
 
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
         """Feed the sphere models and update the predicted (beta, gamma) (residuals about the plan model's

@@ -386,8 +386,10 @@ def make_strategy(name: str, vehicle: VehicleParams, *, fixed_robot: VirtualRobo
     elif name == "predicted":
         config = predictor or PredictorConfig(**bounds)
         start = fixed_robot if config.calibrated_prior and fixed_robot is not None else prior
-        seed = None if table is None else table.by_path_curvature(vehicle.gauge)
-        source = PredictedParameters(SphereArPredictor(config, start, seed=seed), tracker)
+        seed = (None if table is None else table.at if config.plan_regressor == "belts"
+                else table.by_path_curvature(vehicle.gauge))
+        sphere_ar = SphereArPredictor(config, start, seed=seed, gauge=vehicle.gauge)
+        source = PredictedParameters(sphere_ar, tracker)
     else:
         source = OracleParameters(gauge_robot, **bounds, drift=tracker)
     controller: Controller
