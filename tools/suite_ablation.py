@@ -99,6 +99,7 @@ VARIANTS: list[tuple[str, Changes]] = [
      ()),
     ("the default, the centre only (plan_tread false)", (("plan_tread", False),)),
     ("the default on the path's curvature (plan_regressor path)", (("plan_regressor", "path"),)),
+    *((f"the default, plan_prior_std {std}", (("plan_prior_std", std),)) for std in (0.01, 0.02, 0.03)),
 ]
 
 
