@@ -175,8 +175,10 @@ def test_belt_curvature_is_the_radius_tables_coordinate_and_bounded_for_a_spin()
     # belts 0.35 and 0.25 m/s at B 0.25 m turn on R = B (v_r + v_l) / (2 (v_r - v_l)) = 0.75 m
     assert belt_curvature(0.35, 0.25, GAUGE) == pytest.approx(1.0 / 0.75)
     assert belt_curvature(0.25, 0.35, GAUGE) == pytest.approx(-1.0 / 0.75)
-    assert belt_curvature(0.2, -0.2, GAUGE) == BELT_KNOTS[-1]  # a spin: the last knot, signed as the turn
-    assert belt_curvature(-0.2, 0.2, GAUGE) == -BELT_KNOTS[-1]
+    assert belt_curvature(0.2, -0.2, GAUGE) == math.inf  # a spin, signed as the turn
+    assert belt_curvature(-0.2, 0.2, GAUGE) == -math.inf
+    model = PlanModel(true_robot, forgetting=0.99, prior_std=0.05, knots=BELT_KNOTS)
+    assert model.at(math.inf) == model.at(BELT_KNOTS[-1]) and model.at(-math.inf) == model.at(-BELT_KNOTS[-1])
     assert belt_curvature(0.0, 0.0, GAUGE) == 0.0
 
 

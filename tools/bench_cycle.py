@@ -81,7 +81,7 @@ def run(cycles: int, sleep_s: float = 0.0) -> dict[str, np.ndarray]:
         t1 = clock()
         if estimate.status.converged:
             cfg = predictor.config
-            if cfg.plan_model:  # as PredictedParameters.set_plan: the plan only when the predictor uses it
+            if cfg.plan_model:  # as PredictedParameters.set_plan: the plan only for the plan model
                 predictor.set_plan(plan_point(trajectory, math.fmod(now, trajectory.duration),
                                               cfg.plan_lead_s, cfg.plan_delay_s))
             robot = predictor.update(Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega,

@@ -84,14 +84,13 @@ def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float) 
 
 def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
     """kappa_b = 2 (v_r - v_l) / (B (v_r + v_l)) (1/m): the curvature the belts would drive without slip,
-    the calibration's radius-table coordinate; signed as the turn, +-BELT_KNOTS[-1] for a spin, 0 with equal
-    belts (straight, or at standstill)."""
+    the calibration's radius-table coordinate; 0 with equal belts (straight, or at standstill), +-inf for a
+    spin on the spot, signed as the turn (the model and the radius table hold their last knot beyond)."""
     dv, total = v_r - v_l, v_r + v_l
-    limit = BELT_KNOTS[-1]
     if dv == 0.0:
         return 0.0
-    if abs(2.0 * dv) >= limit * gauge * abs(total):
-        return math.copysign(limit, dv * total) if total != 0.0 else math.copysign(limit, dv)
+    if total == 0.0:
+        return math.copysign(math.inf, dv)
     return 2.0 * dv / (gauge * total)
 
 

@@ -372,11 +372,11 @@ class SphereArPredictor:
         coordinates' spread carried through Eq. 21 and T' = cot(phi) to first order); None without the
         filters or before each coordinate has had a sample. The predictor's quality figure."""
         model = self._plan_model
+        if self._fusing:
+            return self._fused_std
         level = self._level_std(self._predicted)
         if model is None:
             return level
-        if self._fusing:
-            return self._fused_std
         level = level or (0.0, 0.0, 0.0)
         sx, sy, st = model.std(self._kappa_ahead)
         return (math.hypot(level[0], sx), math.hypot(level[1], sy),
@@ -509,7 +509,8 @@ class SphereArPredictor:
         fused = (True, True, self._config.plan_tread)
         for a, sa, b, sb, fuse in zip((paper.x, paper.y, paper.tread), level_std, ahead, model_std, fused,
                                       strict=True):
-            wa, wb = 1.0 / max(sa * sa, 1e-12), 1.0 / max(sb * sb, 1e-12) if fuse else 0.0
+            wa = 1.0 / max(sa * sa, 1e-12)
+            wb = 1.0 / max(sb * sb, 1e-12) if fuse else 0.0
             values.append((wa * a + wb * b) / (wa + wb))
             stds.append(math.sqrt(1.0 / (wa + wb)))
         self._fused_std = (stds[0], stds[1], stds[2])
@@ -577,12 +578,13 @@ class SphereArPredictor:
 
     def _belts_ahead(self, kappa: float) -> float:
         """The belt curvature the coming command asks for at path curvature kappa: Eq. 18's belts
-        V -+ w T' / 2 give kappa_b = kappa T' / B, with T' the one predicted there (two fixed-point steps
-        with the plan model's T', one with the AR model's alone)."""
+        V -+ w T' / 2 give kappa_b = kappa T' / B, with T' the one predicted there (fusion: the last fused
+        T', the fixed point iterating over the cycles; else from the predicted or AR model's T', then one
+        more step with the plan model's T' when it gives T')."""
         model = self._plan_model
         assert model is not None
         cfg = self._config
-        if self._fusing:  # one step with the last fused T' (the fixed point iterates over the cycles)
+        if self._fusing:
             return kappa * self._predicted.tread / self._gauge
         tread = self._predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
         kappa_b = kappa * tread / self._gauge

@@ -29,7 +29,7 @@ from vtrack.errors import VtrackError, require_positive
 from vtrack.icr_ekf import IcrEkf, IcrEkfConfig
 from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, virtual_robot
-from vtrack.plan_model import plan_point
+from vtrack.plan_model import belt_curvature, plan_point
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.pure_pursuit import RegulatedPurePursuit
 from vtrack.trajectory import Trajectory
@@ -237,7 +237,7 @@ class TableParameters(_DriftTracking):
     def update(self, motion: Motion) -> VirtualRobot:
         mean = 0.5 * (motion.v_r + motion.v_l)
         if abs(mean) >= TABLE_MIN_SPEED:
-            self._robot = self.table.at((motion.v_r - motion.v_l) / (self._gauge * mean))
+            self._robot = self.table.at(belt_curvature(motion.v_r, motion.v_l, self._gauge))
         return self._track(motion, self._robot)
 
     def reset(self) -> None:
