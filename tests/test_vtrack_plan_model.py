@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from vtrack import paths
+from vtrack.controllers import VirtualRobotController
 from vtrack.errors import VtrackError
+from vtrack.geometry import Pose2D, rotate
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
 from vtrack.plan_model import (
     BELT_KNOTS,
@@ -17,11 +19,13 @@ from vtrack.plan_model import (
     PlanModel,
     PlanPoint,
     belt_curvature,
+    commanded_belt_curvature,
     curvature_of,
     plan_point,
 )
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.strategies import RadiusTable
+from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, target_values
 
 GAUGE = 0.25
 
@@ -134,6 +138,44 @@ def test_plan_point_reads_the_curvature_now_and_ahead() -> None:
     assert curvature_of(trajectory.sample_tuple(5.0)) == pytest.approx(2.0, rel=1e-3)
     point = plan_point(trajectory, 0.0, 0.5, 0.05)  # the start ramp: v_min, curvature from omega / v
     assert isinstance(point, PlanPoint) and point.ahead == pytest.approx(2.0, rel=1e-3)
+
+
+def test_the_plan_point_carries_the_curvature_rate_ahead() -> None:
+    assert plan_point(paths.circle(0.5, 0.3), 5.0, 0.0, 0.0).rate_ahead == pytest.approx(0.0, abs=1e-6)
+    trajectory = paths.figure_eight(2.0, 0.3)
+    point = plan_point(trajectory, 2.0, 0.5, 0.0)
+    later, earlier = (curvature_of(trajectory.sample_tuple(2.5 + d)) for d in (0.05, -0.05))
+    assert point.rate_ahead == pytest.approx((later - earlier) / 0.1, rel=0.02)
+    assert abs(point.rate_ahead) > 0.1
+
+
+@pytest.mark.parametrize("t", [2.0, 4.0, 6.0, 8.0, 12.0])
+def test_the_commanded_belt_curvature_is_the_controllers_feed_forward(t: float) -> None:
+    """On the virtual target (no tracking error, so Kanayama adds nothing), the belts the real controller
+    commands for a slipping robot turn at commanded_belt_curvature of the plan; kappa T' / B misses by
+    more than 5 % where the figure-eight winds up or unwinds."""
+    trajectory = paths.figure_eight(2.0, 0.3)
+    robot = VirtualRobot(0.05, -0.04, 0.36)
+    target, _, _ = target_values(trajectory, t, robot.x, robot.y, DEFAULT_DT_ALPHA, max_sin=None)
+    dx, dy = rotate(target[2], robot.x, robot.y)
+    pose = Pose2D(target[0] - dx, target[1] - dy, target[2])
+    command = VirtualRobotController().command(trajectory, t, pose, robot).command
+    assert not command.saturated
+    measured = belt_curvature(command.right, command.left, GAUGE)
+    plan = plan_point(trajectory, t, 0.0, 0.0)
+    assert commanded_belt_curvature(plan, robot, GAUGE) == pytest.approx(measured, rel=2e-3)
+    assert abs(plan.ahead * robot.tread / GAUGE - measured) > 0.05 * abs(measured)
+
+
+def test_the_commanded_belt_curvature_without_slip_and_at_the_turns_centre() -> None:
+    plan, straight = PlanPoint(0.0, 2.0, 0.3), PlanPoint(0.0, 0.0, 0.3)
+    no_slip = commanded_belt_curvature(plan, VirtualRobot(0.0, 0.0, 0.4), GAUGE)
+    assert no_slip == pytest.approx(2.0 * 0.4 / GAUGE)
+    assert commanded_belt_curvature(straight, VirtualRobot(0.05, -0.04, 0.4), GAUGE) == 0.0
+    # the virtual centre beside the turn's centre (y_o' = 1 / kappa): V_o' = 0, the belts counter-rotate
+    assert commanded_belt_curvature(plan, VirtualRobot(0.0, 0.5, 0.4), GAUGE) == math.inf
+    right = PlanPoint(0.0, -2.0, 0.3)
+    assert commanded_belt_curvature(right, VirtualRobot(0.0, -0.5, 0.4), GAUGE) == -math.inf
 
 
 def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:

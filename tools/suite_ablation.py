@@ -41,8 +41,9 @@ Changes = tuple[tuple[str, object], ...]
 PAPER: Changes = (("plan_model", False),)
 """The paper's predictor alone, without issue 22's plan model: what rows 0-17 measure (its default in 6)."""
 PLAN: Changes = (("plan_model", True), ("plan_regressor", "path"), ("plan_combine", "residual"),
-                 ("plan_tread", False))
-"""Issue 22's first plan model: on the path's curvature, the sphere-AR models on its residual, the centre."""
+                 ("plan_tread", False), ("plan_delay_s", 0.05), ("plan_feedforward", False))
+"""Issue 22's first plan model: on the path's curvature, the sphere-AR models on its residual, the centre
+(with the delay and the kappa_b ahead that rows 18-30 were measured with)."""
 BELTS: Changes = (*PLAN, ("plan_regressor", "belts"))
 """The plan model on the belts' curvature (the radius table's coordinate) instead of the path's."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
@@ -95,11 +96,16 @@ VARIANTS: list[tuple[str, Changes]] = [
     ("plan model on the belts' curvature alone (no sphere-AR)", (*BELTS, ("plan_combine", "alone"))),
     ("plan model on the belts' curvature alone, plan_forgetting 0.9995",
      (*BELTS, ("plan_combine", "alone"), ("plan_forgetting", 0.9995))),
-    ("+ the plan model on the belts' curvature fused with the paper's prediction, T' included (the default)",
-     ()),
+    ("+ the plan model on the belts' curvature fused with the paper's prediction, T' included, at the "
+     "feed-forward's kappa_b (the default)", ()),
     ("the default, the centre only (plan_tread false)", (("plan_tread", False),)),
     ("the default on the path's curvature (plan_regressor path)", (("plan_regressor", "path"),)),
     *((f"the default, plan_prior_std {std}", (("plan_prior_std", std),)) for std in (0.01, 0.02, 0.03)),
+    ("the default, the kappa_b ahead as kappa T' / B (plan_feedforward false)",
+     (("plan_feedforward", False),)),
+    *((f"the default, plan_delay_s {delay}", (("plan_delay_s", delay),)) for delay in (0.0, 0.02, 0.05)),
+    ("the default at aa7c56e (kappa T' / B, plan_delay_s 0.05)",
+     (("plan_feedforward", False), ("plan_delay_s", 0.05))),
 ]
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from vtrack.errors import NonFiniteError, VtrackError
 from vtrack.kinematics import VirtualRobot
 from vtrack.trajectory import Trajectory
+from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA
 
 KNOTS: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0)
 """|path curvature| knots of the model (1/m): straight to the 0.2 m radius the trajectory generators allow."""
@@ -57,15 +58,16 @@ MIN_SPEED = 0.02
 @dataclass(frozen=True, slots=True)
 class PlanPoint:
     """What the desired trajectory asks for: the curvature the measured motion followed (`now`, the
-    plan at this cycle's time less the delay of the vehicle's response), and the curvature and speed of
-    the coming cycles (`ahead`) the controller's parameters are for."""
+    plan at this cycle's time less the delay of the vehicle's response), and the curvature, speed and
+    curvature rate (1/(m s)) of the coming cycles (`ahead`) the controller's parameters are for."""
 
     now: float
     ahead: float
     speed_ahead: float
+    rate_ahead: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.now) and math.isfinite(self.ahead) and math.isfinite(self.speed_ahead)):
+        if not all(math.isfinite(v) for v in (self.now, self.ahead, self.speed_ahead, self.rate_ahead)):
             raise NonFiniteError(f"plan point must be finite, got {self!r}")
 
 
@@ -77,9 +79,17 @@ def curvature_of(sample: tuple[float, ...]) -> float:
 
 def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float) -> PlanPoint:
     """The plan at trajectory time t: the curvature delay_s before (what this cycle's measured motion
-    followed) and the curvature and speed lead_s after (what the coming commands are for)."""
-    ahead = trajectory.sample_tuple(t + lead_s)
-    return PlanPoint(curvature_of(trajectory.sample_tuple(t - delay_s)), curvature_of(ahead), ahead[4])
+    followed) and the curvature, speed and curvature rate lead_s after (what the coming commands are for;
+    the rate by the central difference the controller takes for Eq. 14's d(alpha)/dt)."""
+    t_ahead = t + lead_s
+    ahead = trajectory.sample_tuple(t_ahead)
+    half = 0.5 * DEFAULT_DT_ALPHA
+    lo, hi = max(0.0, t_ahead - half), min(trajectory.duration, t_ahead + half)
+    rate = 0.0
+    if hi > lo:
+        change = curvature_of(trajectory.sample_tuple(hi)) - curvature_of(trajectory.sample_tuple(lo))
+        rate = change / (hi - lo)
+    return PlanPoint(curvature_of(trajectory.sample_tuple(t - delay_s)), curvature_of(ahead), ahead[4], rate)
 
 
 def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
@@ -92,6 +102,30 @@ def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
     if total == 0.0:
         return math.copysign(math.inf, dv)
     return 2.0 * dv / (gauge * total)
+
+
+def commanded_belt_curvature(plan: PlanPoint, robot: VirtualRobot, gauge: float) -> float:
+    """The belt curvature kappa_b the controller's feed-forward commands for the plan ahead with this
+    virtual robot: Eq. 11's sin(alpha) = x_o' kappa, Eq. 14's omega_o' = omega + d(alpha)/dt (with
+    d(alpha)/dt = x_o' d(kappa)/dt / cos(alpha)) and V_o' = V cos(alpha) - omega_o' y_o', and Eq. 18's belts
+    V_o' -+ omega_o' T' / 2: kappa_b = k T' / (B (cos(alpha) - k y_o')), k = omega_o' / V. Without slip it
+    is kappa T' / B; a longitudinal slip (y_o' < 0) and a turn that unwinds command less, one that winds
+    up more (on the figure-eight, 10-15 % of kappa_b). +-inf where the virtual centre reaches the turn's
+    centre (the belts counter-rotate). 0 on a straight (kappa 0), the model's straight knot, whatever a
+    clothoid's start asks of d(alpha)/dt there: with the centre of a run's first seconds that term sent
+    the model to the other direction's knots (hard suite, h05 seed 2: 4.2 cm RMS against 1.3)."""
+    kappa = plan.ahead
+    if kappa == 0.0:
+        return 0.0
+    s = min(abs(kappa * robot.x), 1.0)
+    cos_alpha = math.sqrt(1.0 - s * s)
+    k = kappa
+    if plan.speed_ahead >= MIN_SPEED and cos_alpha > 0.0:
+        k += robot.x * plan.rate_ahead / (plan.speed_ahead * cos_alpha)
+    denominator = cos_alpha - k * robot.y
+    if denominator <= 0.0:
+        return math.copysign(math.inf, k)
+    return k * robot.tread / (gauge * denominator)
 
 
 def _hat(knots: tuple[float, ...], kappa: float) -> tuple[int, float]:

@@ -44,7 +44,16 @@ from vtrack.ar import IntegratedAR
 from vtrack.covariance_matching import matched_noise_scale
 from vtrack.errors import VtrackError, require_positive
 from vtrack.kinematics import Motion, UnobservableError, VirtualRobot, eq6_covariance, virtual_robot
-from vtrack.plan_model import BELT_KNOTS, KNOTS, MIN_SPEED, PlanModel, PlanPoint, Seed, belt_curvature
+from vtrack.plan_model import (
+    BELT_KNOTS,
+    KNOTS,
+    MIN_SPEED,
+    PlanModel,
+    PlanPoint,
+    Seed,
+    belt_curvature,
+    commanded_belt_curvature,
+)
 from vtrack.sphere import SphereTrack, homogeneous, reconstruct, to_lonlat
 
 PLAN_REGRESSORS = ("path", "belts")
@@ -98,7 +107,9 @@ class PredictorConfig:
     plan_forgetting: float = 0.998  # effective window 500 turning samples = 5 s at 100 Hz
     plan_prior_std: float = 0.05  # m, the seed's std at each knot (gauge robot, or the radius table)
     plan_lead_s: float = 0.0  # the controller's parameters are for the plan this far ahead (s)
-    plan_delay_s: float = 0.05  # the measured motion follows the plan this late (drives, estimator) (s)
+    # The measured motion follows the belts this late (the estimator's lag; the plan: and the drives') (s);
+    # of 0, 0.02, 0.03, 0.05 and 0.1, 0.03 measured best over both suites (docs/benchmark.md).
+    plan_delay_s: float = 0.03
     # How the plan model and the paper's predictor combine: "fusion", the paper's predictor runs as
     # without the plan model and each parameter is the two's inverse-variance mean (the level filters'
     # std, the plan model's at the curvature ahead), so the plan model leads where it explains the
@@ -108,8 +119,12 @@ class PredictorConfig:
     plan_tread: bool = True  # the plan model gives T' too (False: T' from its AR model alone)
     # What the plan model's curvature is: "path", the desired trajectory's (learnt at the plan's curvature
     # plan_delay_s ago); "belts", the belts' (learnt at the measured belts' kappa_b, predicted at the
-    # kappa_b the coming command asks for: Eq. 18 with the predicted T'), the radius table's coordinate.
+    # kappa_b the coming command asks for), the radius table's coordinate.
     plan_regressor: str = "belts"
+    # On the belts' curvature, the kappa_b ahead is the controller's feed-forward (Eqs. 11, 14, 18 with the
+    # predicted robot: the centre's offset and d(alpha)/dt move it 10-15 % on the figure-eight); False:
+    # kappa T' / B, Eq. 18 alone.
+    plan_feedforward: bool = True
     # Weigh each sample by the estimator's covariance carried through Eq. 6 (False: level_noise / |w|)
     eq6_covariance: bool = True
     belt_noise: float = 0.002  # m/s, std of a measured belt speed (the encoders), for Eq. 6's covariance
@@ -545,7 +560,7 @@ class SphereArPredictor:
         plan = self._plan
         if cfg.plan_regressor == "belts":
             now = self._belts_followed(motion)
-            ahead = now if plan is None else self._belts_ahead(plan.ahead)
+            ahead = now if plan is None else self._belts_ahead(plan)
         elif plan is not None:
             now, ahead = plan.now, plan.ahead
         else:
@@ -576,22 +591,30 @@ class SphereArPredictor:
             history.popleft()
         return history[0][1]
 
-    def _belts_ahead(self, kappa: float) -> float:
-        """The belt curvature the coming command asks for at path curvature kappa: Eq. 18's belts
-        V -+ w T' / 2 give kappa_b = kappa T' / B, with T' the one predicted there (fusion: the last fused
-        T', the fixed point iterating over the cycles; else from the predicted or AR model's T', then one
-        more step with the plan model's T' when it gives T')."""
+    def _belts_ahead(self, plan: PlanPoint) -> float:
+        """The belt curvature the coming command asks for: the controller's feed-forward
+        (`commanded_belt_curvature`, Eqs. 11, 14, 18) with the robot predicted there (fusion: the last
+        fused robot, the fixed point iterating over the cycles; else with the predicted or AR model's T',
+        then one more step with the plan model's T' when it gives T')."""
         model = self._plan_model
         assert model is not None
         cfg = self._config
         if self._fusing:
-            return kappa * self._predicted.tread / self._gauge
+            return self._commanded(plan, self._predicted.tread)
         tread = self._predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
-        kappa_b = kappa * tread / self._gauge
+        kappa_b = self._commanded(plan, tread)
         if cfg.plan_tread:
             tread = tread_from_angle(_coordinates(model.at(kappa_b))[2] + self._phi_hat, cfg.tread_bounds)
-            kappa_b = kappa * tread / self._gauge
+            kappa_b = self._commanded(plan, tread)
         return kappa_b
+
+    def _commanded(self, plan: PlanPoint, tread: float) -> float:
+        """kappa_b of the feed-forward for the plan ahead at this tread and the predicted centre;
+        plan_feedforward off: kappa T' / B (Eq. 18 alone, as if the centre were O and the turn steady)."""
+        if not self._config.plan_feedforward:
+            return plan.ahead * tread / self._gauge
+        robot = self._predicted
+        return commanded_belt_curvature(plan, VirtualRobot(robot.x, robot.y, tread), self._gauge)
 
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
         """Feed the sphere models and update the predicted (beta, gamma) (residuals about the plan model's
