@@ -38,7 +38,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from vtrack.ar import IntegratedAR
 from vtrack.covariance_matching import matched_noise_scale
@@ -599,22 +599,22 @@ class SphereArPredictor:
         model = self._plan_model
         assert model is not None
         cfg = self._config
+        predicted = self._predicted
         if self._fusing:
-            return self._commanded(plan, self._predicted.tread)
-        tread = self._predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
-        kappa_b = self._commanded(plan, tread)
+            return self._commanded(plan, predicted)
+        tread = predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
+        kappa_b = self._commanded(plan, replace(predicted, tread=tread))
         if cfg.plan_tread:
             tread = tread_from_angle(_coordinates(model.at(kappa_b))[2] + self._phi_hat, cfg.tread_bounds)
-            kappa_b = self._commanded(plan, tread)
+            kappa_b = self._commanded(plan, replace(predicted, tread=tread))
         return kappa_b
 
-    def _commanded(self, plan: PlanPoint, tread: float) -> float:
-        """kappa_b of the feed-forward for the plan ahead at this tread and the predicted centre;
-        plan_feedforward off: kappa T' / B (Eq. 18 alone, as if the centre were O and the turn steady)."""
+    def _commanded(self, plan: PlanPoint, robot: VirtualRobot) -> float:
+        """kappa_b of the feed-forward for the plan ahead with this robot; plan_feedforward off:
+        kappa T' / B (Eq. 18 alone, as if the centre were O and the turn steady)."""
         if not self._config.plan_feedforward:
-            return plan.ahead * tread / self._gauge
-        robot = self._predicted
-        return commanded_belt_curvature(plan, VirtualRobot(robot.x, robot.y, tread), self._gauge)
+            return plan.ahead * robot.tread / self._gauge
+        return commanded_belt_curvature(plan, robot, self._gauge)
 
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
         """Feed the sphere models and update the predicted (beta, gamma) (residuals about the plan model's
