@@ -25,7 +25,7 @@ from vtrack.plan_model import (
 )
 from vtrack.prediction import PredictorConfig, SphereArPredictor
 from vtrack.strategies import RadiusTable
-from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, target_values
+from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, target_values, virtual_target
 
 GAUGE = 0.25
 
@@ -140,13 +140,15 @@ def test_plan_point_reads_the_curvature_now_and_ahead() -> None:
     assert isinstance(point, PlanPoint) and point.ahead == pytest.approx(2.0, rel=1e-3)
 
 
-def test_the_plan_point_carries_the_curvature_rate_ahead() -> None:
-    assert plan_point(paths.circle(0.5, 0.3), 5.0, 0.0, 0.0).rate_ahead == pytest.approx(0.0, abs=1e-6)
-    trajectory = paths.figure_eight(2.0, 0.3)
-    point = plan_point(trajectory, 2.0, 0.5, 0.0)
-    later, earlier = (curvature_of(trajectory.sample_tuple(2.5 + d)) for d in (0.05, -0.05))
-    assert point.rate_ahead == pytest.approx((later - earlier) / 0.1, rel=0.02)
-    assert abs(point.rate_ahead) > 0.1
+def test_the_plan_point_carries_the_virtual_target_the_controller_steers_to() -> None:
+    trajectory, robot = paths.figure_eight(2.0, 0.3), VirtualRobot(0.05, -0.04, 0.36)
+    assert plan_point(trajectory, 2.0, 0.5, 0.0).virtual is None
+    for drift in (0.0, 0.02):
+        target = virtual_target(trajectory, 2.5, robot, drift=drift)
+        point = plan_point(trajectory, 2.0, 0.5, 0.0, (robot.x, robot.y), drift)
+        assert point.virtual == (target.v, target.omega)
+    assert point.ahead == curvature_of(trajectory.sample_tuple(2.5))
+    assert plan_point(trajectory, 2.0, 0.5, 0.0, (robot.x, robot.y)).virtual != point.virtual  # drift: alpha
 
 
 @pytest.mark.parametrize("t", [2.0, 4.0, 6.0, 8.0, 12.0])
@@ -162,20 +164,20 @@ def test_the_commanded_belt_curvature_is_the_controllers_feed_forward(t: float) 
     command = VirtualRobotController().command(trajectory, t, pose, robot).command
     assert not command.saturated
     measured = belt_curvature(command.right, command.left, GAUGE)
-    plan = plan_point(trajectory, t, 0.0, 0.0)
-    assert commanded_belt_curvature(plan, robot, GAUGE) == pytest.approx(measured, rel=2e-3)
+    plan = plan_point(trajectory, t, 0.0, 0.0, (robot.x, robot.y))
+    assert commanded_belt_curvature(plan, robot.tread, GAUGE) == pytest.approx(measured, rel=1e-9)
     assert abs(plan.ahead * robot.tread / GAUGE - measured) > 0.05 * abs(measured)
 
 
 def test_the_commanded_belt_curvature_without_slip_and_at_the_turns_centre() -> None:
-    plan, straight = PlanPoint(0.0, 2.0, 0.3), PlanPoint(0.0, 0.0, 0.3)
-    no_slip = commanded_belt_curvature(plan, VirtualRobot(0.0, 0.0, 0.4), GAUGE)
-    assert no_slip == pytest.approx(2.0 * 0.4 / GAUGE)
-    assert commanded_belt_curvature(straight, VirtualRobot(0.05, -0.04, 0.4), GAUGE) == 0.0
+    plan, straight = PlanPoint(0.0, 2.0, 0.3), PlanPoint(0.0, 0.0, 0.3, (0.3, 0.1))
+    assert commanded_belt_curvature(plan, 0.4, GAUGE) == pytest.approx(2.0 * 0.4 / GAUGE)
+    no_slip = plan_point(paths.circle(0.5, 0.3), 5.0, 0.0, 0.0, (0.0, 0.0))
+    assert commanded_belt_curvature(no_slip, 0.4, GAUGE) == pytest.approx(2.0 * 0.4 / GAUGE, rel=1e-6)
+    assert commanded_belt_curvature(straight, 0.4, GAUGE) == 0.0
     # the virtual centre beside the turn's centre (y_o' = 1 / kappa): V_o' = 0, the belts counter-rotate
-    assert commanded_belt_curvature(plan, VirtualRobot(0.0, 0.5, 0.4), GAUGE) == math.inf
-    right = PlanPoint(0.0, -2.0, 0.3)
-    assert commanded_belt_curvature(right, VirtualRobot(0.0, -0.5, 0.4), GAUGE) == -math.inf
+    assert commanded_belt_curvature(PlanPoint(0.0, 2.0, 0.3, (0.0, 0.6)), 0.4, GAUGE) == math.inf
+    assert commanded_belt_curvature(PlanPoint(0.0, -2.0, 0.3, (-0.01, -0.6)), 0.4, GAUGE) == -math.inf
 
 
 def test_a_radius_table_seeds_the_model_by_path_curvature() -> None:

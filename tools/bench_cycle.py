@@ -30,8 +30,8 @@ from vtrack.controllers import VirtualRobotController
 from vtrack.estimation import StateEstimator
 from vtrack.kinematics import Motion, VirtualRobot
 from vtrack.paths import figure_eight
-from vtrack.plan_model import plan_point
 from vtrack.prediction import PredictorConfig, SphereArPredictor
+from vtrack.strategies import PredictedParameters
 
 PERIOD = 0.01
 X_O, TREAD, POSE_LATENCY = 0.03, 0.40, 0.04
@@ -63,7 +63,7 @@ def _stats(values_us: np.ndarray) -> str:
 def run(cycles: int, sleep_s: float = 0.0) -> dict[str, np.ndarray]:
     trajectory = figure_eight(2.0, 0.3)
     estimator = StateEstimator()
-    predictor = SphereArPredictor(PredictorConfig(), VirtualRobot(0.0, 0.0, 0.25))
+    source = PredictedParameters(SphereArPredictor(PredictorConfig(), VirtualRobot(0.0, 0.0, 0.25)))
     controller = VirtualRobotController()
     rng = np.random.default_rng(1)
     feeds = [_samples(trajectory, c % int(trajectory.duration / PERIOD), rng) for c in range(cycles)]
@@ -80,13 +80,12 @@ def run(cycles: int, sleep_s: float = 0.0) -> dict[str, np.ndarray]:
         estimate = estimator.estimate(now)
         t1 = clock()
         if estimate.status.converged:
-            cfg = predictor.config
-            if cfg.plan_model:  # as PredictedParameters.set_plan: the plan only for the plan model
-                predictor.set_plan(plan_point(trajectory, math.fmod(now, trajectory.duration),
-                                              cfg.plan_lead_s, cfg.plan_delay_s))
-            robot = predictor.update(Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega,
-                                            estimate.v_l, estimate.v_r,
-                                            estimate.velocity_covariance() if cfg.plan_model else None))
+            planned = source.predictor.config.plan_model  # as the loop: the plan only for the plan model
+            if planned:
+                source.set_plan(trajectory, math.fmod(now, trajectory.duration))
+            robot = source.update(Motion(now, estimate.v_ox, estimate.v_oy, estimate.omega,
+                                         estimate.v_l, estimate.v_r,
+                                         estimate.velocity_covariance() if planned else None))
         t2 = clock()
         controller.command(trajectory, math.fmod(now, trajectory.duration), estimate.pose, robot)
         t3 = clock()

@@ -49,9 +49,9 @@ def main() -> int:
         commanded = np.array([belt_curvature(r.cmd_right, r.cmd_left, gauge) for r in records])
         ahead = []
         for r, tr in zip(records, t, strict=True):
-            plan, robot = plan_point(run.trajectory, tr, 0.0, delay), VirtualRobot(*r.predicted)
-            ahead.append(commanded_belt_curvature(plan, robot, gauge) if feedforward
-                         else plan.ahead * robot.tread / gauge)
+            robot = VirtualRobot(*r.predicted)
+            plan = plan_point(run.trajectory, tr, 0.0, delay, (robot.x, robot.y) if feedforward else None)
+            ahead.append(commanded_belt_curvature(plan, robot.tread, gauge))
         if i == 0:
             top.plot(t, commanded, "k", lw=0.8, label="the belts commanded")
         top.plot(t, ahead, lw=1.0, label=f"kappa_b ahead: {label}")

@@ -38,12 +38,16 @@ FIXED_NOISE_NO_MEMORY = (("noise_scale_max", 1.0), ("restart_std", math.inf), ("
 """The level filter of 15 Dec: its configured noise, restarted at the first sample after each pause."""
 Changes = tuple[tuple[str, object], ...]
 """PredictorConfig (field, value) changes; a later change of a field replaces an earlier one."""
-PAPER: Changes = (("plan_model", False),)
+CONSTANT_LEVEL: Changes = (("level_slope_std", 0.0),)
+"""The level filters' constant level, the default until the late afternoon of 22 Dec (rows 0-41)."""
+PAPER: Changes = (("plan_model", False), *CONSTANT_LEVEL)
 """The paper's predictor alone, without issue 22's plan model: what rows 0-17 measure (its default in 6)."""
 PLAN: Changes = (("plan_model", True), ("plan_regressor", "path"), ("plan_combine", "residual"),
-                 ("plan_tread", False), ("plan_delay_s", 0.05), ("plan_feedforward", False))
+                 ("plan_tread", False), ("plan_delay_s", 0.05), ("plan_feedforward", False), *CONSTANT_LEVEL)
 """Issue 22's first plan model: on the path's curvature, the sphere-AR models on its residual, the centre
 (with the delay and the kappa_b ahead that rows 18-30 were measured with)."""
+AFTERNOON = CONSTANT_LEVEL
+"""The default of the afternoon of 22 Dec (rows 31-41) against today's."""
 BELTS: Changes = (*PLAN, ("plan_regressor", "belts"))
 """The plan model on the belts' curvature (the radius table's coordinate) instead of the path's."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
@@ -97,15 +101,22 @@ VARIANTS: list[tuple[str, Changes]] = [
     ("plan model on the belts' curvature alone, plan_forgetting 0.9995",
      (*BELTS, ("plan_combine", "alone"), ("plan_forgetting", 0.9995))),
     ("+ the plan model on the belts' curvature fused with the paper's prediction, T' included, at the "
-     "feed-forward's kappa_b (the default)", ()),
-    ("the default, the centre only (plan_tread false)", (("plan_tread", False),)),
-    ("the default on the path's curvature (plan_regressor path)", (("plan_regressor", "path"),)),
-    *((f"the default, plan_prior_std {std}", (("plan_prior_std", std),)) for std in (0.01, 0.02, 0.03)),
-    ("the default, the kappa_b ahead as kappa T' / B (plan_feedforward false)",
-     (("plan_feedforward", False),)),
-    *((f"the default, plan_delay_s {delay}", (("plan_delay_s", delay),)) for delay in (0.0, 0.02, 0.05)),
+     "feed-forward's kappa_b (the default of the afternoon of 22 Dec)", AFTERNOON),
+    ("the afternoon's default, the centre only (plan_tread false)", (*AFTERNOON, ("plan_tread", False))),
+    ("the afternoon's default on the path's curvature (plan_regressor path)",
+     (*AFTERNOON, ("plan_regressor", "path"))),
+    *((f"the afternoon's default, plan_prior_std {std}", (*AFTERNOON, ("plan_prior_std", std)))
+      for std in (0.01, 0.02, 0.03)),
+    ("the afternoon's default, the kappa_b ahead as kappa T' / B (plan_feedforward false)",
+     (*AFTERNOON, ("plan_feedforward", False))),
+    *((f"the afternoon's default, plan_delay_s {delay}", (*AFTERNOON, ("plan_delay_s", delay)))
+      for delay in (0.0, 0.02, 0.05)),
     ("the default at aa7c56e (kappa T' / B, plan_delay_s 0.05)",
-     (("plan_feedforward", False), ("plan_delay_s", 0.05))),
+     (*AFTERNOON, ("plan_feedforward", False), ("plan_delay_s", 0.05))),
+    ("+ a level linear in |w| (level_slope_std 0.05, the default)", ()),
+    *((f"the default, level_slope_std {std}", (("level_slope_std", std),)) for std in (0.03, 0.1)),
+    ("the afternoon's default, level_drift 0.003 instead of 0.001", (*AFTERNOON, ("level_drift", 0.003))),
+    ("the default, level_drift 0.003 instead of 0.001", (("level_drift", 0.003),)),
 ]
 
 

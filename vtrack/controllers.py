@@ -18,10 +18,8 @@ from vtrack.kanayama import DEFAULT_GAINS, KanayamaGains, kanayama_values
 from vtrack.kinematics import VirtualRobot, belt_speeds, saturate_belts
 from vtrack.trajectory import Trajectory
 from vtrack.vehicle import DEFAULT_VEHICLE, VehicleParams
-from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, VirtualTarget, target_values
+from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, MAX_SIN_ALPHA, VirtualTarget, target_values
 
-MAX_SIN_ALPHA = 0.99
-"""Clip of sin(alpha) in the loop when Eq. 11 has no solution (alpha ~ 82 deg): degrade, never raise."""
 DEFAULT_END_TOLERANCE = 0.05
 """Distance (m) within which the end of the trajectory counts as reached."""
 

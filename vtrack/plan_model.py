@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from vtrack.errors import NonFiniteError, VtrackError
 from vtrack.kinematics import VirtualRobot
 from vtrack.trajectory import Trajectory
-from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA
+from vtrack.virtual_trajectory import DEFAULT_DT_ALPHA, MAX_SIN_ALPHA, target_values
 
 KNOTS: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0)
 """|path curvature| knots of the model (1/m): straight to the 0.2 m radius the trajectory generators allow."""
@@ -58,16 +58,19 @@ MIN_SPEED = 0.02
 @dataclass(frozen=True, slots=True)
 class PlanPoint:
     """What the desired trajectory asks for: the curvature the measured motion followed (`now`, the
-    plan at this cycle's time less the delay of the vehicle's response), and the curvature, speed and
-    curvature rate (1/(m s)) of the coming cycles (`ahead`) the controller's parameters are for."""
+    plan at this cycle's time less the delay of the vehicle's response), the curvature and speed of the
+    coming cycles (`ahead`, `speed_ahead`) the controller's parameters are for, and there the virtual
+    target's speeds (`virtual`: Eq. 14's V_o'd and omega_o'd for the robot the controller steers; None:
+    not worked out)."""
 
     now: float
     ahead: float
     speed_ahead: float
-    rate_ahead: float = 0.0
+    virtual: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        if not all(math.isfinite(v) for v in (self.now, self.ahead, self.speed_ahead, self.rate_ahead)):
+        values = (self.now, self.ahead, self.speed_ahead, *(self.virtual or ()))
+        if not all(math.isfinite(v) for v in values):
             raise NonFiniteError(f"plan point must be finite, got {self!r}")
 
 
@@ -77,19 +80,20 @@ def curvature_of(sample: tuple[float, ...]) -> float:
     return sample[5] / v if abs(v) >= MIN_SPEED else 0.0
 
 
-def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float) -> PlanPoint:
+def plan_point(trajectory: Trajectory, t: float, lead_s: float, delay_s: float,
+               centre: tuple[float, float] | None = None, drift: float = 0.0) -> PlanPoint:
     """The plan at trajectory time t: the curvature delay_s before (what this cycle's measured motion
-    followed) and the curvature, speed and curvature rate lead_s after (what the coming commands are for;
-    the rate by the central difference the controller takes for Eq. 14's d(alpha)/dt)."""
-    t_ahead = t + lead_s
-    ahead = trajectory.sample_tuple(t_ahead)
-    half = 0.5 * DEFAULT_DT_ALPHA
-    lo, hi = max(0.0, t_ahead - half), min(trajectory.duration, t_ahead + half)
-    rate = 0.0
-    if hi > lo:
-        change = curvature_of(trajectory.sample_tuple(hi)) - curvature_of(trajectory.sample_tuple(lo))
-        rate = change / (hi - lo)
-    return PlanPoint(curvature_of(trajectory.sample_tuple(t - delay_s)), curvature_of(ahead), ahead[4], rate)
+    followed) and the curvature and speed lead_s after (what the coming commands are for); with the
+    virtual `centre` (x_o', y_o', m) and lateral `drift` (m/s) the controller steers with, also the
+    virtual target it will steer to then, as it works it out (`target_values`, Eq. 11 clipped as in the
+    loop)."""
+    now = curvature_of(trajectory.sample_tuple(t - delay_s))
+    if centre is None:
+        ahead = trajectory.sample_tuple(t + lead_s)
+        return PlanPoint(now, curvature_of(ahead), ahead[4])
+    target, ahead, _ = target_values(trajectory, t + lead_s, centre[0], centre[1], DEFAULT_DT_ALPHA,
+                                     MAX_SIN_ALPHA, drift)
+    return PlanPoint(now, curvature_of(ahead), ahead[4], (target[3], target[4]))
 
 
 def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
@@ -104,28 +108,24 @@ def belt_curvature(v_r: float, v_l: float, gauge: float) -> float:
     return 2.0 * dv / (gauge * total)
 
 
-def commanded_belt_curvature(plan: PlanPoint, robot: VirtualRobot, gauge: float) -> float:
-    """The belt curvature kappa_b the controller's feed-forward commands for the plan ahead with this
-    virtual robot: Eq. 11's sin(alpha) = x_o' kappa, Eq. 14's omega_o' = omega + d(alpha)/dt (with
-    d(alpha)/dt = x_o' d(kappa)/dt / cos(alpha)) and V_o' = V cos(alpha) - omega_o' y_o', and Eq. 18's belts
-    V_o' -+ omega_o' T' / 2: kappa_b = k T' / (B (cos(alpha) - k y_o')), k = omega_o' / V. Without slip it
-    is kappa T' / B; a longitudinal slip (y_o' < 0) and a turn that unwinds command less, one that winds
-    up more (on the figure-eight, 10-15 % of kappa_b). +-inf where the virtual centre reaches the turn's
-    centre (the belts counter-rotate). 0 on a straight (kappa 0), the model's straight knot, whatever a
-    clothoid's start asks of d(alpha)/dt there: with the centre of a run's first seconds that term sent
-    the model to the other direction's knots (hard suite, h05 seed 2: 4.2 cm RMS against 1.3)."""
-    kappa = plan.ahead
-    if kappa == 0.0:
+def commanded_belt_curvature(plan: PlanPoint, tread: float, gauge: float) -> float:
+    """The belt curvature kappa_b the controller's feed-forward commands for the plan ahead with a virtual
+    robot of this tread: Eq. 18's belts V_o'd -+ omega_o'd T' / 2 of the virtual target, kappa_b =
+    omega_o'd T' / (B V_o'd) (without `plan.virtual`, V and omega of the plan: kappa T' / B). The virtual
+    centre's offset and d(alpha)/dt move it from kappa T' / B: a longitudinal slip (y_o' < 0) and a turn
+    that unwinds command less, one that winds up more (on the figure-eight, 10-15 % of kappa_b). +-inf
+    where V_o'd <= 0 (the virtual centre at or beyond the turn's centre: the belts counter-rotate). 0 on a
+    straight (kappa 0), the model's straight knot, whatever a clothoid's start asks of d(alpha)/dt there:
+    with the centre of a run's first seconds that term sent the model to the other direction's knots
+    (hard suite, h05 seed 2: 4.2 cm RMS against 1.3)."""
+    if plan.ahead == 0.0:
         return 0.0
-    s = min(abs(kappa * robot.x), 1.0)
-    cos_alpha = math.sqrt(1.0 - s * s)
-    k = kappa
-    if plan.speed_ahead >= MIN_SPEED and cos_alpha > 0.0:
-        k += robot.x * plan.rate_ahead / (plan.speed_ahead * cos_alpha)
-    denominator = cos_alpha - k * robot.y
-    if denominator <= 0.0:
-        return math.copysign(math.inf, k)
-    return k * robot.tread / (gauge * denominator)
+    if plan.virtual is None:
+        return plan.ahead * tread / gauge
+    v, omega = plan.virtual
+    if v <= 0.0:
+        return math.copysign(math.inf, omega)
+    return omega * tread / (gauge * v)
 
 
 def _hat(knots: tuple[float, ...], kappa: float) -> tuple[int, float]:

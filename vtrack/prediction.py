@@ -38,7 +38,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from vtrack.ar import IntegratedAR
 from vtrack.covariance_matching import matched_noise_scale
@@ -98,8 +98,9 @@ class PredictorConfig:
     # Fading when the level lags (LevelFilter): the mean normalised innovation over an exponential window
     # of so many samples (0: off) beyond 3 sigma of white noise's widens the level's variance.
     fade_window: float = 0.0
-    # A level linear in |w| (LevelFilter's slope): the slope's prior std, rad per rad/s (0: a constant level)
-    level_slope_std: float = 0.0
+    # A level linear in |w| (LevelFilter's slope): the slope's prior std, rad per rad/s (0: a constant level).
+    # With the plan model fused, 0.03-0.1 measure alike and better than 0 (docs/benchmark.md, rows 42-44).
+    level_slope_std: float = 0.05
     calibrated_prior: bool = False  # start from the configured [fixed] robot instead of the gauge robot
     # The plan model (vtrack.plan_model, issue 22): the parameters as a function of the curvature the
     # coming command asks for, learnt online, fused with the paper's prediction (docs/benchmark.md).
@@ -121,9 +122,9 @@ class PredictorConfig:
     # plan_delay_s ago); "belts", the belts' (learnt at the measured belts' kappa_b, predicted at the
     # kappa_b the coming command asks for), the radius table's coordinate.
     plan_regressor: str = "belts"
-    # On the belts' curvature, the kappa_b ahead is the controller's feed-forward (Eqs. 11, 14, 18 with the
-    # predicted robot: the centre's offset and d(alpha)/dt move it 10-15 % on the figure-eight); False:
-    # kappa T' / B, Eq. 18 alone.
+    # On the belts' curvature, the kappa_b ahead is the controller's feed-forward: Eq. 18's belts for the
+    # virtual target (Eqs. 11-14) of the predicted robot, as PredictedParameters.set_plan works it out (the
+    # centre's offset and d(alpha)/dt move it 10-15 % on the figure-eight); False: kappa T' / B.
     plan_feedforward: bool = True
     # Weigh each sample by the estimator's covariance carried through Eq. 6 (False: level_noise / |w|)
     eq6_covariance: bool = True
@@ -593,28 +594,22 @@ class SphereArPredictor:
 
     def _belts_ahead(self, plan: PlanPoint) -> float:
         """The belt curvature the coming command asks for: the controller's feed-forward
-        (`commanded_belt_curvature`, Eqs. 11, 14, 18) with the robot predicted there (fusion: the last
-        fused robot, the fixed point iterating over the cycles; else with the predicted or AR model's T',
+        (`commanded_belt_curvature`, the plan's virtual target) with the tread predicted there (fusion: the
+        last fused robot's, the fixed point iterating over the cycles; else the predicted or AR model's,
         then one more step with the plan model's T' when it gives T')."""
         model = self._plan_model
         assert model is not None
         cfg = self._config
-        predicted = self._predicted
+        tread = self._predicted.tread
         if self._fusing:
-            return self._commanded(plan, predicted)
-        tread = predicted.tread if cfg.plan_tread else tread_from_angle(self._phi_hat, cfg.tread_bounds)
-        kappa_b = self._commanded(plan, replace(predicted, tread=tread))
+            return commanded_belt_curvature(plan, tread, self._gauge)
+        if not cfg.plan_tread:
+            tread = tread_from_angle(self._phi_hat, cfg.tread_bounds)
+        kappa_b = commanded_belt_curvature(plan, tread, self._gauge)
         if cfg.plan_tread:
             tread = tread_from_angle(_coordinates(model.at(kappa_b))[2] + self._phi_hat, cfg.tread_bounds)
-            kappa_b = self._commanded(plan, replace(predicted, tread=tread))
+            kappa_b = commanded_belt_curvature(plan, tread, self._gauge)
         return kappa_b
-
-    def _commanded(self, plan: PlanPoint, robot: VirtualRobot) -> float:
-        """kappa_b of the feed-forward for the plan ahead with this robot; plan_feedforward off:
-        kappa T' / B (Eq. 18 alone, as if the centre were O and the turn steady)."""
-        if not self._config.plan_feedforward:
-            return plan.ahead * robot.tread / self._gauge
-        return commanded_belt_curvature(plan, robot, self._gauge)
 
     def _feed_sphere(self, h: tuple[float, float, float], k: int) -> None:
         """Feed the sphere models and update the predicted (beta, gamma) (residuals about the plan model's

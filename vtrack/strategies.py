@@ -257,10 +257,18 @@ class PredictedParameters(_DriftTracking):
 
     def set_plan(self, trajectory: Trajectory | None, t: float = 0.0) -> None:
         """The desired trajectory being tracked and its time this cycle (None: not tracking), for the
-        predictor's plan model (issue 22)."""
+        predictor's plan model (issue 22); on the belts' curvature with plan_feedforward, with the virtual
+        target the controller steers the predicted robot to (its x_o' clipped as the controller clips it)."""
         cfg = self.predictor.config
-        self.predictor.set_plan(None if trajectory is None or not cfg.plan_model
-                                else plan_point(trajectory, t, cfg.plan_lead_s, cfg.plan_delay_s))
+        if trajectory is None or not cfg.plan_model:
+            self.predictor.set_plan(None)
+            return
+        centre = None
+        if cfg.plan_regressor == "belts" and cfg.plan_feedforward:
+            robot = self.predictor.predicted
+            centre = (min(self._x_bound, max(-self._x_bound, robot.x)), robot.y)
+        plan = plan_point(trajectory, t, cfg.plan_lead_s, cfg.plan_delay_s, centre, self.drift())
+        self.predictor.set_plan(plan)
 
     def reset(self) -> None:
         self.predictor.reset()

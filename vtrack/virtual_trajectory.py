@@ -18,6 +18,8 @@ from vtrack.trajectory import Trajectory
 
 DEFAULT_DT_ALPHA = 0.01
 """Time step (s) of the finite difference giving d(alpha)/dt in Eq. 14."""
+MAX_SIN_ALPHA = 0.99
+"""Clip of sin(alpha) in the loop when Eq. 11 has no solution (alpha ~ 82 deg): degrade, never raise."""
 
 
 def altered_heading(x_o: float, omega_d: float, v_d: float, drift: float = 0.0) -> float:
