@@ -223,26 +223,40 @@ def _parameter_errors(condition: Condition, result: LockstepResult) -> dict[str,
     """RMS errors of the source's virtual robot and of raw paper Eq. 6 on the loop's estimate (held
     while unobservable, clipped to the sources' bounds) against the simulator's true instantaneous virtual
     robot, while tracking."""
-    from vtrack.metrics import clip_to_bounds, parameter_errors
+    from vtrack.metrics import parameter_errors
+
+    samples = parameter_samples(condition, result)
+    if samples is None:
+        return None
+    truth, omega, source, raw, bounds = samples
+    out = {"source": parameter_errors(truth, omega, source, **bounds),
+           "eq6": parameter_errors(truth, omega, raw, **bounds)}
+    return {name: {k: _finite_or_none(float(v)) if k != "samples" else v for k, v in errors.items()}
+            for name, errors in out.items()}
+
+
+def parameter_samples(condition: Condition, result: LockstepResult
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]] | None:
+    """The tracked cycles' (true virtual robots, true w, the source's robots, raw Eq. 6's held while
+    unobservable and clipped, the sources' bounds) for `vtrack.metrics.parameter_errors`; None without
+    tracking."""
+    from vtrack.metrics import clip_to_bounds
     from vtrack.strategies import parameter_bounds
 
     if not result.tracked.any():
         return None
-    bounds = parameter_bounds(condition.bridge_config().vehicle)
+    vehicle = condition.bridge_config().vehicle
+    bounds = parameter_bounds(vehicle)
     tracked = result.tracked
     records = [r for r, k in zip(result.records, tracked, strict=True) if k]
-    held, last = [], (0.0, 0.0, condition.bridge_config().vehicle.gauge)
+    held, last = [], (0.0, 0.0, vehicle.gauge)
     for r in records:
         if r.measured is not None:
             last = r.measured
         held.append(last)
     raw = clip_to_bounds(np.array(held), **bounds)
     truth = np.column_stack([result.truth[k][tracked] for k in ("x_o", "y_o", "tread")])
-    omega = result.truth["omega"][tracked]
-    out = {"source": parameter_errors(truth, omega, np.array([r.predicted for r in records]), **bounds),
-           "eq6": parameter_errors(truth, omega, raw, **bounds)}
-    return {name: {k: _finite_or_none(float(v)) if k != "samples" else v for k, v in errors.items()}
-            for name, errors in out.items()}
+    return truth, result.truth["omega"][tracked], np.array([r.predicted for r in records]), raw, bounds
 
 
 def failed_record(spec: RunSpec, error: str, wall_s: float) -> dict[str, Any]:

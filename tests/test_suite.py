@@ -93,6 +93,18 @@ def test_parameter_errors_count_only_turning_samples_and_clip_the_truth() -> Non
     assert e["tread_rms_m"] == pytest.approx(math.sqrt(2 * 0.02**2 / 3)) and e["y_rms_m"] == 0.0
 
 
+def test_parameter_errors_weighed_by_the_turn_rate_count_the_fast_turns() -> None:
+    truth = np.array([[0.03, 0.0, 0.4], [0.03, 0.0, 0.4], [0.03, 0.0, 0.4]])
+    omega = np.array([0.2, 2.0, 0.05])
+    robots = np.array([[0.13, 0.0, 0.4], [0.04, 0.0, 0.4], [1.0, 0.0, 0.4]])
+    bounds = {"x_bound": 0.5, "y_bound": 0.25, "tread_bounds": (0.15, 1.5)}
+    plain = parameter_errors(truth, omega, robots, **bounds)
+    weighted = parameter_errors(truth, omega, robots, **bounds, omega_weighted=True)
+    assert weighted["samples"] == plain["samples"] == 2  # the same samples, w >= 0.1 rad/s
+    assert plain["x_rms_m"] == pytest.approx(math.sqrt((0.1**2 + 0.01**2) / 2))
+    assert weighted["x_rms_m"] == pytest.approx(math.sqrt((0.04 * 0.1**2 + 4.0 * 0.01**2) / 4.04))
+
+
 def _record(condition: str, controller: str, seed: int, rms: float | None, x_err: float = 0.01):
     params = {"source": {"x_rms_m": x_err, "y_rms_m": x_err, "tread_rms_m": 2 * x_err, "samples": 10},
               "eq6": {"x_rms_m": 0.02, "y_rms_m": 0.02, "tread_rms_m": 0.04, "samples": 10}}

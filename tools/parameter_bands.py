@@ -41,36 +41,21 @@ class Job:
     changes: tuple[tuple[str, Any], ...]
 
 
-def _errors(job: Job) -> tuple[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """(condition, per column (the source's, raw Eq. 6's) RMS errors of x_o', y_o', T')."""
-    from harness.benchrun import RunSpec, run_lockstep
-    from vtrack.metrics import clip_to_bounds
-    from vtrack.strategies import parameter_bounds
+def _errors(job: Job) -> tuple[str, list[tuple[dict[str, Any], dict[str, Any]]]]:
+    """(condition, per column the source's and raw Eq. 6's `parameter_errors`)."""
+    from harness.benchrun import RunSpec, parameter_samples, run_lockstep
+    from vtrack.metrics import parameter_errors
 
     condition = select_conditions([job.condition], None, job.suite)[0]
-    vehicle = condition.bridge_config().vehicle
     result = run_lockstep(RunSpec(condition.scenario, job.controller, job.seed, condition=condition,
                                   predictor=job.changes)).result
-    bounds = parameter_bounds(vehicle)
-    records = [r for r, k in zip(result.records, result.tracked, strict=True) if k]
-    held, last = [], (0.0, 0.0, vehicle.gauge)
-    for r in records:
-        last = r.measured if r.measured is not None else last
-        held.append(last)
-    source = np.array([r.predicted for r in records])
-    raw = clip_to_bounds(np.array(held), **bounds)
-    true = np.column_stack([result.truth[k][result.tracked] for k in ("x_o", "y_o", "tread")])
-    truth = clip_to_bounds(true, **bounds)
-    w = np.abs(result.truth["omega"][result.tracked])
-    defined = np.isfinite(true).all(axis=1)  # as the suite's parameter_errors
-    columns = [(defined & (w >= b), np.ones_like(w)) for b in BANDS] + [(defined & (w >= BANDS[0]), w * w)]
-    out = []
-    for used, weight in columns:
-        weight = weight[used][:, None]
-        total = float(weight.sum())
-        out.append(tuple(np.sqrt((weight * (values[used] - truth[used]) ** 2).sum(axis=0) / total)
-                         if total > 0.0 else np.full(3, np.nan) for values in (source, raw)))
-    return job.condition, out
+    samples = parameter_samples(condition, result)
+    if samples is None:
+        raise CliError(f"{job.condition} seed {job.seed} never tracked: no parameter errors")
+    truth, omega, source, raw, bounds = samples
+    columns = [{"omega_min": b} for b in BANDS] + [{"omega_weighted": True}]
+    return job.condition, [tuple(parameter_errors(truth, omega, robots, **bounds, **column)
+                                 for robots in (source, raw)) for column in columns]
 
 
 def main() -> int:
@@ -95,7 +80,7 @@ def main() -> int:
               file=sys.stderr)
         return 2
     jobs = [Job(args.suite, n, s, args.controller, changes) for n in names for s in range(args.seeds)]
-    by_condition: dict[str, list[list[tuple[np.ndarray, np.ndarray]]]] = {}
+    by_condition: dict[str, list[list[tuple[dict[str, Any], dict[str, Any]]]]] = {}
     with ProcessPoolExecutor(args.workers) as pool:
         for done, (name, errors) in enumerate(pool.map(_errors, jobs), start=1):
             by_condition.setdefault(name, []).append(errors)
@@ -106,8 +91,8 @@ def main() -> int:
     print("| band | x_o' | T' |\n|---|---|---|")
     for c, column in enumerate(COLUMNS):
         cells = []
-        for p in (0, 2):
-            ours, raw = (statistics.median(float(np.mean([runs[c][which][p] for runs in seeds]))
+        for key in ("x_rms_m", "tread_rms_m"):
+            ours, raw = (statistics.median(float(np.mean([runs[c][which][key] for runs in seeds]))
                                            for seeds in by_condition.values()) for which in (0, 1))
             cells.append(f"{100 * ours:.2f} / {100 * raw:.2f} = {ours / raw:.2f}")
         print(f"| {column} | {' | '.join(cells)} |")

@@ -21,7 +21,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from harness.benchrun import RunSpec, run_lockstep
-from vtrack.kinematics import VirtualRobot
 from vtrack.plan_model import belt_curvature, commanded_belt_curvature, plan_point
 from vtrack.prediction import PredictorConfig
 from vtrack.vehicle import DEFAULT_VEHICLE
@@ -49,9 +48,9 @@ def main() -> int:
         commanded = np.array([belt_curvature(r.cmd_right, r.cmd_left, gauge) for r in records])
         ahead = []
         for r, tr in zip(records, t, strict=True):
-            robot = VirtualRobot(*r.predicted)
-            plan = plan_point(run.trajectory, tr, 0.0, delay, (robot.x, robot.y) if feedforward else None)
-            ahead.append(commanded_belt_curvature(plan, robot.tread, gauge))
+            x_o, y_o, tread = r.predicted
+            plan = plan_point(run.trajectory, tr, 0.0, delay, (x_o, y_o) if feedforward else None)
+            ahead.append(commanded_belt_curvature(plan, tread, gauge))
         if i == 0:
             top.plot(t, commanded, "k", lw=0.8, label="the belts commanded")
         top.plot(t, ahead, lw=1.0, label=f"kappa_b ahead: {label}")

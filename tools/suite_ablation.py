@@ -46,8 +46,6 @@ PLAN: Changes = (("plan_model", True), ("plan_regressor", "path"), ("plan_combin
                  ("plan_tread", False), ("plan_delay_s", 0.05), ("plan_feedforward", False), *CONSTANT_LEVEL)
 """Issue 22's first plan model: on the path's curvature, the sphere-AR models on its residual, the centre
 (with the delay and the kappa_b ahead that rows 18-30 were measured with)."""
-AFTERNOON = CONSTANT_LEVEL
-"""The default of the afternoon of 22 Dec (rows 31-41) against today's."""
 BELTS: Changes = (*PLAN, ("plan_regressor", "belts"))
 """The plan model on the belts' curvature (the radius table's coordinate) instead of the path's."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
@@ -101,21 +99,22 @@ VARIANTS: list[tuple[str, Changes]] = [
     ("plan model on the belts' curvature alone, plan_forgetting 0.9995",
      (*BELTS, ("plan_combine", "alone"), ("plan_forgetting", 0.9995))),
     ("+ the plan model on the belts' curvature fused with the paper's prediction, T' included, at the "
-     "feed-forward's kappa_b (the default of the afternoon of 22 Dec)", AFTERNOON),
-    ("the afternoon's default, the centre only (plan_tread false)", (*AFTERNOON, ("plan_tread", False))),
+     "feed-forward's kappa_b (the default of the afternoon of 22 Dec)", CONSTANT_LEVEL),
+    ("the afternoon's default, the centre only (plan_tread false)", (*CONSTANT_LEVEL, ("plan_tread", False))),
     ("the afternoon's default on the path's curvature (plan_regressor path)",
-     (*AFTERNOON, ("plan_regressor", "path"))),
-    *((f"the afternoon's default, plan_prior_std {std}", (*AFTERNOON, ("plan_prior_std", std)))
+     (*CONSTANT_LEVEL, ("plan_regressor", "path"))),
+    *((f"the afternoon's default, plan_prior_std {std}", (*CONSTANT_LEVEL, ("plan_prior_std", std)))
       for std in (0.01, 0.02, 0.03)),
     ("the afternoon's default, the kappa_b ahead as kappa T' / B (plan_feedforward false)",
-     (*AFTERNOON, ("plan_feedforward", False))),
-    *((f"the afternoon's default, plan_delay_s {delay}", (*AFTERNOON, ("plan_delay_s", delay)))
+     (*CONSTANT_LEVEL, ("plan_feedforward", False))),
+    *((f"the afternoon's default, plan_delay_s {delay}", (*CONSTANT_LEVEL, ("plan_delay_s", delay)))
       for delay in (0.0, 0.02, 0.05)),
     ("the default at aa7c56e (kappa T' / B, plan_delay_s 0.05)",
-     (*AFTERNOON, ("plan_feedforward", False), ("plan_delay_s", 0.05))),
+     (*CONSTANT_LEVEL, ("plan_feedforward", False), ("plan_delay_s", 0.05))),
     ("+ a level linear in |w| (level_slope_std 0.05, the default)", ()),
     *((f"the default, level_slope_std {std}", (("level_slope_std", std),)) for std in (0.03, 0.1)),
-    ("the afternoon's default, level_drift 0.003 instead of 0.001", (*AFTERNOON, ("level_drift", 0.003))),
+    ("the afternoon's default, level_drift 0.003 instead of 0.001",
+     (*CONSTANT_LEVEL, ("level_drift", 0.003))),
     ("the default, level_drift 0.003 instead of 0.001", (("level_drift", 0.003),)),
 ]
 

@@ -192,10 +192,11 @@ def clip_to_bounds(robots: np.ndarray, *, x_bound: float, y_bound: float,
 
 
 def parameter_errors(truth: np.ndarray, omega: Floats, robots: np.ndarray, *, x_bound: float, y_bound: float,
-                     tread_bounds: tuple[float, float],
-                     omega_min: float = PARAMETER_OMEGA_MIN) -> dict[str, float | int]:
+                     tread_bounds: tuple[float, float], omega_min: float = PARAMETER_OMEGA_MIN,
+                     omega_weighted: bool = False) -> dict[str, float | int]:
     """RMS error (m) of a source's virtual robots against the true instantaneous ones, over the samples
-    turning at |true w| >= omega_min.
+    turning at |true w| >= omega_min; omega_weighted: each sample weighed by w^2 (what an error in x_o',
+    y_o' or T' does to the motion, the velocity w p), so the fast turns count over the nearly straight.
 
     truth: (n, 3) true x_o', y_o', T' (paper Eq. 6 on the true motion), clipped here to the bounds every
     online source clips to; omega: the true yaw rate; robots: (n, 3) the source's at the same samples.
@@ -211,6 +212,8 @@ def parameter_errors(truth: np.ndarray, omega: Floats, robots: np.ndarray, *, x_
     if not used.any():
         return {"x_rms_m": math.nan, "y_rms_m": math.nan, "tread_rms_m": math.nan, "samples": 0}
     clipped = clip_to_bounds(true[used], x_bound=x_bound, y_bound=y_bound, tread_bounds=tread_bounds)
-    rms = np.sqrt(np.mean((robot[used] - clipped) ** 2, axis=0))
+    squares = (robot[used] - clipped) ** 2
+    mean = np.average(squares, axis=0, weights=w[used] ** 2) if omega_weighted else squares.mean(axis=0)
+    rms = np.sqrt(mean)
     return {"x_rms_m": float(rms[0]), "y_rms_m": float(rms[1]), "tread_rms_m": float(rms[2]),
             "samples": int(used.sum())}

@@ -117,8 +117,12 @@ class _DriftTracking:
     def _track(self, motion: Motion, robot: VirtualRobot) -> VirtualRobot:
         """Feed the drift filter with this cycle's motion and robot; return the robot."""
         if self._drift is not None:
-            self._drift.update(motion, min(self._x_bound, max(-self._x_bound, robot.x)))
+            self._drift.update(motion, self._controlled_x(robot))
         return robot
+
+    def _controlled_x(self, robot: VirtualRobot) -> float:
+        """The robot's x_o' as the controller uses it, clipped to `x_bound`."""
+        return min(self._x_bound, max(-self._x_bound, robot.x))
 
     def drift(self) -> float:
         return 0.0 if self._drift is None else self._drift.value
@@ -266,7 +270,7 @@ class PredictedParameters(_DriftTracking):
         centre = None
         if cfg.plan_regressor == "belts" and cfg.plan_feedforward:
             robot = self.predictor.predicted
-            centre = (min(self._x_bound, max(-self._x_bound, robot.x)), robot.y)
+            centre = (self._controlled_x(robot), robot.y)
         plan = plan_point(trajectory, t, cfg.plan_lead_s, cfg.plan_delay_s, centre, self.drift())
         self.predictor.set_plan(plan)
 
