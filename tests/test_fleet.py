@@ -48,10 +48,16 @@ def python(*argv: str, env: dict[str, str] | None = None, log: Path | None = Non
 
 
 def terminate(child: subprocess.Popen[str]) -> int:
+    """SIGTERM, and its exit code; a child that has not stopped 20 s later gets SIGABRT, so that its log
+    holds the traceback of every thread (PYTHONFAULTHANDLER) where it hung, then SIGKILL."""
     if child.poll() is None:
         child.send_signal(signal.SIGTERM)
     try:
         return child.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        child.send_signal(signal.SIGABRT)
+    try:
+        return child.wait(timeout=10)
     except subprocess.TimeoutExpired:
         child.kill()
         return child.wait()
@@ -87,6 +93,7 @@ class Fleet:
         for vehicle in VEHICLES:
             env = dict(
                 os.environ,
+                PYTHONFAULTHANDLER="1",
                 CAN_INTERFACE="udp_multicast",
                 CAN_CHANNEL=GROUP,
                 CAN_CONFIG=json.dumps({"hop_limit": 0, "port": free_udp_port()}),
@@ -121,7 +128,7 @@ class Fleet:
             )
 
     def logs(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted(self.tmp.glob("*.log")))
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-6000:]}" for p in sorted(self.tmp.glob("*.log")))
 
     def stop(self) -> dict[str, int]:
         codes = {f"bridge {v}": terminate(c) for v, c in self.bridges.items()}  # bridges first: they brake
