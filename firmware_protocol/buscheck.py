@@ -1,6 +1,6 @@
 """A passive check of bus traffic against the contract: what `vtrack doctor` judges, with no I/O.
 
-Feed every received frame to `BusCheck.observe` (receipt time, frame fields); `report(duration)` gives,
+Feed every received frame to `BusCheck.observe` (its ID, data and flags); `report(duration)` gives,
 per DBC message, the frames seen and their rate against GenMsgCycleTime, CRC failures, counter repeats
 and skips, out-of-range values, wrong lengths, a second sender, plus unknown IDs and the crawler's
 state and fault bits, and the list of problems (one line each, naming the message).

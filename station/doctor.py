@@ -13,10 +13,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from harness.errors import EXIT_ERROR, EXIT_OK, EXIT_UNREACHABLE, CliError
 from station.ground import positive_float
+
+if TYPE_CHECKING:
+    from firmware_protocol.buscheck import BusCheck
 
 DEFAULT_DURATION_S = 5.0
 
@@ -37,13 +40,10 @@ def add_parser(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def listen(bus: Any, duration_s: float) -> dict[str, Any]:
-    """Feed `duration_s` seconds of the bus's traffic to a BusCheck; its report."""
+def listen(bus: Any, duration_s: float, check: BusCheck) -> dict[str, Any]:
+    """Feed `duration_s` seconds of the bus's traffic to `check`; its report."""
     import time
 
-    from firmware_protocol.buscheck import BusCheck
-
-    check = BusCheck()
     end = time.monotonic() + duration_s
     while (left := end - time.monotonic()) > 0:
         msg = bus.recv(timeout=min(left, 0.1))
@@ -78,17 +78,21 @@ def run(args: argparse.Namespace) -> int:
     """Open the bus, listen, print (and write) the report; the exit code."""
     from bridge.can_io import CanOpenError, open_bus
     from bridge.config import ConfigError, load_config
+    from firmware_protocol.buscheck import BusCheck
 
     try:
         config = load_config(args.config)
     except ConfigError as exc:
         raise CliError(str(exc), EXIT_ERROR) from None
+    # The check (its DBC) loads before the bus opens: frames queued meanwhile would count in a window they
+    # were not sent in, and on a busy machine the receive queue overflows (a skip in every counter at once).
+    check = BusCheck()
     try:
         bus = open_bus(config.can)
     except CanOpenError as exc:
         raise CliError(str(exc), EXIT_UNREACHABLE) from None
     try:
-        report = listen(bus, args.duration)
+        report = listen(bus, args.duration, check)
     finally:
         bus.shutdown()
     text = json.dumps(report, indent=2)
