@@ -86,6 +86,57 @@ def test_the_plan_models_std_shrinks_where_it_has_data_and_stays_at_the_prior_el
     assert model.std(5.0)[0] <= model.std(-2.0)[0] + 1e-12
 
 
+def test_a_direction_not_fed_yet_reads_the_other_mirrored_until_its_first_sample() -> None:
+    """Only left turns so far: the first right turn reads the left's knots, y_o' mirrored (a symmetric
+    crawler), at the prior's std; from its first sample on it is a fit of its own. Without `mirror`, or
+    with a radius table's values for that direction, the seed stays."""
+    rng = np.random.default_rng(6)
+    mirrored = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.998, prior_std=0.05, mirror=True)
+    plain = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.998, prior_std=0.05)
+    for model in (mirrored, plain):
+        feed(model, np.linspace(0.5, 4.0, 2000), rng, sigma=0.002)
+    x, y, tread = mirrored.at(2.0)
+    assert mirrored.at(-2.0) == pytest.approx((x, -y, tread))
+    assert x == pytest.approx(true_robot(2.0).x, abs=2e-3)
+    assert mirrored.std(-2.0)[0] == pytest.approx(0.05, rel=0.1)  # as uncertain as the seed: not driven yet
+    assert plain.at(-2.0) == pytest.approx((0.0, 0.0, GAUGE))
+    feed(mirrored, np.full(1, -2.0), rng, sigma=0.002)  # its first sample: its own fit from now on
+    right = mirrored.at(-2.0)
+    shifted = VirtualRobot(0.08, 0.0, 0.5)
+    for _ in range(300):
+        v_ox, v_oy, omega, v_r, v_l = turning_sample(shifted, 0.3, 0.6, rng, 0.002)
+        var = 0.002**2 / omega**2
+        mirrored.update(2.0, omega, -v_oy, v_ox - 0.5 * (v_r + v_l), v_r - v_l, (var, var, var))
+    assert mirrored.at(2.0)[0] > x + 0.01 and mirrored.at(-2.0) == pytest.approx(right)
+    table = RadiusTable.from_rows([(0.5, "ccw", VirtualRobot(0.02, -0.01, 0.4)),
+                                   (0.5, "cw", VirtualRobot(0.03, 0.01, 0.5))])
+    seeded = PlanModel(table.by_path_curvature(GAUGE), forgetting=0.998, prior_std=0.05, mirror=True)
+    feed(seeded, np.linspace(0.5, 4.0, 500), rng, sigma=0.002)
+    assert seeded.at(-2.0) == pytest.approx((0.03, 0.01, 0.5))
+
+
+def test_the_first_reversal_reads_the_other_directions_model_not_the_seed() -> None:
+    """Fused with the plan model, a first right turn that starts slowly (0.06 rad/s: 3 cm of x_o' noise in
+    each sample) while the plan asks for the left turns' curvature mirrored leans on the plan model: with
+    the mirror, the left turns' x_o' and T'; without it, the seed's (the gauge robot: x_o' 0, the dive
+    the demo showed at its reversal)."""
+    robot = VirtualRobot(0.05, 0.02, 0.4)
+    first = {}
+    for mirror in (True, False):
+        config = PredictorConfig(mirror_unseen_direction=mirror)
+        predictor = SphereArPredictor(config, VirtualRobot(0.0, 0.0, GAUGE))
+        rng = np.random.default_rng(7)
+        for k in range(303):
+            omega, now = (0.6, robot) if k < 300 else (-0.06, VirtualRobot(robot.x, -robot.y, robot.tread))
+            if k >= 300:  # the plan asks for a right turn as tight as the left ones
+                predictor.set_plan(PlanPoint(-2.0, -2.0, 0.3))
+            v_ox, v_oy, _, v_r, v_l = turning_sample(now, 0.3, omega, rng, 0.002)
+            first[mirror] = predictor.update(Motion(0.01 * k, v_ox, v_oy, omega, v_l, v_r,
+                                                    (4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-6)))
+    assert first[True].tread == pytest.approx(robot.tread, abs=0.01) and first[False].tread < 0.35
+    assert first[True].x == pytest.approx(robot.x, abs=0.015) and first[False].x < first[True].x - 0.02
+
+
 def test_forgetting_follows_a_new_ground() -> None:
     rng = np.random.default_rng(3)
     model = PlanModel(VirtualRobot(0.0, 0.0, GAUGE), forgetting=0.99, prior_std=0.05)

@@ -1,7 +1,7 @@
 """SphereArPredictor (paper Section 4): continuity through turning switches, beats holding, hold, bounds.
 
-These test the paper's structure, so they run without the plan model (PAPER, also the default);
-tests/test_vtrack_plan_model.py tests the predictor with it."""
+These test the paper's structure, so they run without the plan model (PAPER: the default with the plan
+model off); tests/test_vtrack_plan_model.py tests the predictor with it."""
 
 from __future__ import annotations
 

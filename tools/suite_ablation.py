@@ -48,6 +48,8 @@ PLAN: Changes = (("plan_model", True), ("plan_regressor", "path"), ("plan_combin
 (with the delay and the kappa_b ahead that rows 18-30 were measured with)."""
 BELTS: Changes = (*PLAN, ("plan_regressor", "belts"))
 """The plan model on the belts' curvature (the radius table's coordinate) instead of the path's."""
+NO_MIRROR: Changes = (("mirror_unseen_direction", False),)
+"""A first turn in a direction starts from the initial robot, as every row before 47 was measured."""
 BEFORE_PLAN: list[tuple[str, Changes]] = [
     (
         "paper structure as before (raw samples into the AR models, horizon 3)",
@@ -77,7 +79,7 @@ BEFORE_PLAN: list[tuple[str, Changes]] = [
     ("default + a level linear in |w| (level_slope_std 0.01)", (("level_slope_std", 0.01),)),
     ("default, forgetting 0.995 instead of 0.99", (("forgetting", 0.995),)),
 ]
-VARIANTS: list[tuple[str, Changes]] = [
+BEFORE_MIRROR: list[tuple[str, Changes]] = [
     *((label, (*PAPER, *changes)) for label, changes in BEFORE_PLAN),
     ("+ the plan model alone (its robot at the plan's curvature, no sphere-AR)",
      (*PLAN, ("plan_combine", "alone"))),
@@ -111,11 +113,17 @@ VARIANTS: list[tuple[str, Changes]] = [
       for delay in (0.0, 0.02, 0.05)),
     ("the default at aa7c56e (kappa T' / B, plan_delay_s 0.05)",
      (*CONSTANT_LEVEL, ("plan_feedforward", False), ("plan_delay_s", 0.05))),
-    ("+ a level linear in |w| (level_slope_std 0.05, the default)", ()),
-    *((f"the default, level_slope_std {std}", (("level_slope_std", std),)) for std in (0.03, 0.1)),
+    ("+ a level linear in |w| (level_slope_std 0.05, the late afternoon's default)", ()),
+    *((f"the late afternoon's default, level_slope_std {std}", (("level_slope_std", std),))
+      for std in (0.03, 0.1)),
     ("the afternoon's default, level_drift 0.003 instead of 0.001",
      (*CONSTANT_LEVEL, ("level_drift", 0.003))),
-    ("the default, level_drift 0.003 instead of 0.001", (("level_drift", 0.003),)),
+    ("the late afternoon's default, level_drift 0.003 instead of 0.001", (("level_drift", 0.003),)),
+]
+VARIANTS: list[tuple[str, Changes]] = [
+    *((label, (*changes, *NO_MIRROR)) for label, changes in BEFORE_MIRROR),
+    ("+ the plan model's knots of a turning direction not driven yet are the other's, mirrored "
+     "(mirror_unseen_direction, the default)", ()),
 ]
 
 

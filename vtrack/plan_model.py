@@ -204,11 +204,13 @@ class PlanModel:
     `initial(kappa)` seeds the knots (the calibrated profile's radius table, or a constant robot);
     `prior_std` (m) is the seed's standard deviation at each knot; `forgetting` in (0, 1] weighs a sample
     n cycles old by forgetting**n. Samples are fed with their noise variance r of h's components (m/s)^2.
-    `knots`: the |curvature| knots, of the path (KNOTS) or of the belts (BELT_KNOTS).
+    `knots`: the |curvature| knots, of the path (KNOTS) or of the belts (BELT_KNOTS). `mirror`: with a
+    constant seed, a turning direction not fed yet reads the other direction's knots, y_o' mirrored (a
+    symmetric crawler), until its first sample; a radius table's own values are kept.
     """
 
     def __init__(self, initial: Seed, *, forgetting: float, prior_std: float,
-                 knots: tuple[float, ...] = KNOTS) -> None:
+                 knots: tuple[float, ...] = KNOTS, mirror: bool = False) -> None:
         if not (0.0 < forgetting <= 1.0):
             raise VtrackError(f"plan model forgetting must lie in (0, 1], got {forgetting!r}")
         if not (math.isfinite(prior_std) and prior_std > 0.0):
@@ -217,6 +219,7 @@ class PlanModel:
         self._knots = knots
         self._forgetting = forgetting
         self._p0 = prior_std * prior_std
+        self._mirror = mirror and isinstance(initial, VirtualRobot)
         self.reset()
 
     def reset(self) -> None:
@@ -225,20 +228,30 @@ class PlanModel:
             return [seed if isinstance(seed, VirtualRobot) else seed(d * k) for k in self._knots]
 
         self._fits = {d: _DirectionFit(robots(d), self._p0) for d in (1, -1)}
+        self._fed: set[int] = set()  # the directions fed a sample since the reset
         self._scale = [1.0, 1.0, 1.0]  # variance of y_o', T' noise relative to x_o''s (learnt)
         # long and recent mean normalised squared innovation of each output (CHI2_ALPHA): whether the noise
         # model, and the model's form, explain the measurements (> 1: they do not, the std grows)
         self._chi2 = [1.0, 1.0, 1.0]
         self._recent = [1.0, 1.0, 1.0]
 
+    def _fit(self, kappa: float) -> _DirectionFit:
+        """The fit of kappa's turning direction; one not fed yet takes the other's knots, mirrored, while
+        that one has been (`mirror`)."""
+        d = 1 if kappa >= 0.0 else -1
+        fit = self._fits[d]
+        if self._mirror and d not in self._fed and -d in self._fed:
+            fit.theta = [[x, -y, tread] for x, y, tread in self._fits[-d].theta]
+        return fit
+
     def at(self, kappa: float) -> tuple[float, float, float]:
         """The modelled virtual robot (x_o', y_o', T') at curvature kappa (1/m, counter-clockwise +)."""
-        return self._fits[1 if kappa >= 0.0 else -1].at(*_hat(self._knots, kappa))
+        return self._fit(kappa).at(*_hat(self._knots, kappa))
 
     def std(self, kappa: float) -> tuple[float, float, float]:
         """Standard deviations (m) of the modelled x_o', y_o', T' at kappa (the fit's covariance, scaled
         by how well the noise model explains the innovations)."""
-        v = self._fits[1 if kappa >= 0.0 else -1].variance(*_hat(self._knots, kappa))
+        v = self._fit(kappa).variance(*_hat(self._knots, kappa))
         sx, sy, st = (math.sqrt(v * s * max(c, 1.0)) for s, c in zip(self._scale, self._chi2, strict=True))
         return sx, sy, st
 
@@ -251,7 +264,8 @@ class PlanModel:
         if not (var_x > 0.0 and math.isfinite(var_x)):
             return
         r = omega * omega * var_x
-        fit = self._fits[1 if kappa >= 0.0 else -1]
+        fit = self._fit(kappa)
+        self._fed.add(1 if kappa >= 0.0 else -1)
         chi2 = fit.update(*_hat(self._knots, kappa), omega, (h_x, h_y, dv), r, self._forgetting)
         for m in (1, 2):
             self._scale[m] += 0.01 * (variances[m] / var_x - self._scale[m])

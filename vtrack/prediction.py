@@ -95,6 +95,11 @@ class PredictorConfig:
     # One level per turning direction (sign of w): the next left turn starts from the last left turn's
     # level (y_o' changes sign with the turn on most grounds, so one level would step at every reversal).
     level_per_direction: bool = True
+    # The plan model's knots of a turning direction not driven yet are the other direction's, mirrored
+    # (y_o' -> -y_o'), instead of the initial robot's: at a symmetric crawler's first reversal the fusion
+    # leans on the plan model (the new direction's level has only its first, poor samples) and read x_o'
+    # 0 off the seed (docs/benchmark.md, row 47).
+    mirror_unseen_direction: bool = True
     # Fading when the level lags (LevelFilter): the mean normalised innovation over an exponential window
     # of so many samples (0: off) beyond 3 sigma of white noise's widens the level's variance.
     fade_window: float = 0.0
@@ -347,7 +352,8 @@ class SphereArPredictor:
         require_positive("predictor", {"gauge": self._gauge})
         knots = BELT_KNOTS if config.plan_regressor == "belts" else KNOTS
         self._plan_model = (PlanModel(initial if seed is None else seed, forgetting=config.plan_forgetting,
-                                      prior_std=config.plan_prior_std, knots=knots)
+                                      prior_std=config.plan_prior_std, knots=knots,
+                                      mirror=config.mirror_unseen_direction)
                             if config.plan_model else None)
         self._plan: PlanPoint | None = None
         self._track = SphereTrack()
