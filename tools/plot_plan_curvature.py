@@ -11,9 +11,6 @@ predicted T' less the true one (0.5 s running mean: the slow bias the tracking e
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -21,6 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from harness.benchrun import RunSpec, run_lockstep
+from harness.figures import figure_args, save
 from vtrack.plan_model import belt_curvature, commanded_belt_curvature, plan_point
 from vtrack.prediction import PredictorConfig
 from vtrack.vehicle import DEFAULT_VEHICLE
@@ -32,11 +30,7 @@ MEAN_WINDOW = 50
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("docs/plan_curvature.png"))
-    args = parser.parse_args()
+    args = figure_args(__doc__, 0, "docs/plan_curvature.png")
     gauge, delay = DEFAULT_VEHICLE.gauge, PredictorConfig().plan_delay_s
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
     for i, (label, changes) in enumerate(VARIANTS):
@@ -67,10 +61,7 @@ def main() -> int:
     bottom.set_ylabel("predicted - true T', 0.5 s mean [cm]")
     bottom.set_xlabel("trajectory time [s]")
     bottom.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(args.out, dpi=80)
-    print(f"wrote {args.out}")
-    return 0
+    return save(fig, args.out)
 
 
 if __name__ == "__main__":

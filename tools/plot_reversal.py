@@ -9,9 +9,6 @@ leans on the plan model; unmirrored, its knots there were still the seed (the ga
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -19,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from harness.benchrun import RunSpec, run_lockstep
+from harness.figures import figure_args, save
 
 RUNS = (("predicted, mirrored (the default)", "predicted", ()),
         ("predicted, the seed (mirror_unseen_direction false)", "predicted",
@@ -29,11 +27,7 @@ WINDOW_S = 2.0
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seed", type=int, default=4)
-    parser.add_argument("--out", type=Path, default=Path("docs/reversal.png"))
-    args = parser.parse_args()
+    args = figure_args(__doc__, 4, "docs/reversal.png")
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     for i, (label, controller, changes) in enumerate(RUNS):
         result = run_lockstep(RunSpec("demo", controller, args.seed, predictor=changes)).result
@@ -58,10 +52,7 @@ def main() -> int:
     axes[0].legend(loc="lower left", fontsize=8)
     axes[0].set_title(f"demo, seed {args.seed}: the first left turn after the right ones")
     axes[2].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(args.out, dpi=80)
-    print(f"wrote {args.out}")
-    return 0
+    return save(fig, args.out)
 
 
 if __name__ == "__main__":
