@@ -235,23 +235,22 @@ class PlanModel:
         self._chi2 = [1.0, 1.0, 1.0]
         self._recent = [1.0, 1.0, 1.0]
 
-    def _fit(self, kappa: float) -> _DirectionFit:
-        """The fit of kappa's turning direction; one not fed yet takes the other's knots, mirrored, while
-        that one has been (`mirror`)."""
-        d = 1 if kappa >= 0.0 else -1
-        fit = self._fits[d]
-        if self._mirror and d not in self._fed and -d in self._fed:
-            fit.theta = [[x, -y, tread] for x, y, tread in self._fits[-d].theta]
-        return fit
+    def _mirrored(self, d: int) -> bool:
+        """Whether direction d reads the other's knots: not fed yet, the other has been (`mirror`)."""
+        return self._mirror and d not in self._fed and -d in self._fed
 
     def at(self, kappa: float) -> tuple[float, float, float]:
         """The modelled virtual robot (x_o', y_o', T') at curvature kappa (1/m, counter-clockwise +)."""
-        return self._fit(kappa).at(*_hat(self._knots, kappa))
+        d = 1 if kappa >= 0.0 else -1
+        if self._mirrored(d):
+            x, y, tread = self._fits[-d].at(*_hat(self._knots, kappa))
+            return x, -y, tread
+        return self._fits[d].at(*_hat(self._knots, kappa))
 
     def std(self, kappa: float) -> tuple[float, float, float]:
         """Standard deviations (m) of the modelled x_o', y_o', T' at kappa (the fit's covariance, scaled
-        by how well the noise model explains the innovations)."""
-        v = self._fit(kappa).variance(*_hat(self._knots, kappa))
+        by how well the noise model explains the innovations; a direction not fed yet: the prior's)."""
+        v = self._fits[1 if kappa >= 0.0 else -1].variance(*_hat(self._knots, kappa))
         sx, sy, st = (math.sqrt(v * s * max(c, 1.0)) for s, c in zip(self._scale, self._chi2, strict=True))
         return sx, sy, st
 
@@ -264,8 +263,11 @@ class PlanModel:
         if not (var_x > 0.0 and math.isfinite(var_x)):
             return
         r = omega * omega * var_x
-        fit = self._fit(kappa)
-        self._fed.add(1 if kappa >= 0.0 else -1)
+        d = 1 if kappa >= 0.0 else -1
+        fit = self._fits[d]
+        if self._mirrored(d):  # its first sample: from the other's knots, mirrored, a fit of its own
+            fit.theta = [[x, -y, tread] for x, y, tread in self._fits[-d].theta]
+        self._fed.add(d)
         chi2 = fit.update(*_hat(self._knots, kappa), omega, (h_x, h_y, dv), r, self._forgetting)
         for m in (1, 2):
             self._scale[m] += 0.01 * (variances[m] / var_x - self._scale[m])
